@@ -1,0 +1,42 @@
+# AGEBOT: the whole set-up on a fresh machine is `make run` or `make test`.
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+ARGS   ?=
+
+.PHONY: run test bench lint clean
+
+$(VENV)/.installed: pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e .
+	touch $@
+
+$(VENV)/.installed-test: pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[test,bench]'
+	touch $(VENV)/.installed $@
+
+# Debian's chromium for the browser tests, installed only when they exist.
+chromium:
+	@if ls tests/browser/test_*.py >/dev/null 2>&1 && ! command -v chromium >/dev/null 2>&1; then \
+		echo "installing Debian's chromium for the browser tests"; \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; \
+	fi
+
+run: $(VENV)/.installed
+	$(VENV)/bin/agebot serve $(ARGS)
+
+lint: $(VENV)/.installed-test
+	$(VENV)/bin/ruff check $(wildcard agebot_core server bench tests examples)
+	$(VENV)/bin/mypy
+
+test: $(VENV)/.installed-test chromium lint
+	$(PY) -m pytest -q $(ARGS)
+
+bench: $(VENV)/.installed-test
+	$(PY) -m bench $(ARGS)
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache .mypy_cache .hypothesis

@@ -1,0 +1,13 @@
+# Default degreasing-line cell, in MCS (z along the belt, y up, x across), mm and deg.
+# Each place is a box on the -x side of the belt; its PCS (work-object frame) has its origin at
+# the centre of the top opening, axes parallel to MCS unless `rotation` (XYZ Euler, deg) says otherwise.
+units: {length: mm, angle: deg}
+belt: {z_min: 0.0, z_max: 6000.0, carriage_top_y: 0.0}
+free_above_y: 1000.0          # nothing stands above this height
+barrier: {y: 900.0}           # waterproof barrier plane over the chamber tops; the wrist passes a sealed slot
+places:
+  load:    {kind: station, x: [-1900.0, -700.0], y: [-400.0, 900.0], z: [200.0, 1000.0]}
+  washing: {kind: chamber, x: [-1900.0, -700.0], y: [-400.0, 900.0], z: [1200.0, 2200.0], nozzles: 6}
+  rinsing: {kind: chamber, x: [-1900.0, -700.0], y: [-400.0, 900.0], z: [2400.0, 3400.0], nozzles: 6}
+  drying:  {kind: chamber, x: [-1900.0, -700.0], y: [-400.0, 900.0], z: [3600.0, 4600.0], nozzles: 4}
+  unload:  {kind: station, x: [-1900.0, -700.0], y: [-400.0, 900.0], z: [4800.0, 5600.0]}
