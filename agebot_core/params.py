@@ -95,6 +95,8 @@ class RobotParams:
     """TCP on the platform: x, y, z [m] and XYZ Euler angles [rad] in the platform frame."""
     singular_margin: float = 0.02
     """Smallest admissible bd_z - l_i of a wrist link, as a fraction of ``l`` [-]."""
+    home: tuple[float, ...] = (0.1, 0.0, math.pi / 2, 0.0, 0.0636387, 0.0636387, 0.0636387)
+    """Joints the simulated drives start at [m, rad]: arm folded, wrist pointing down."""
 
     def __post_init__(self) -> None:
         for name in ("L1", "L2", "L3", "L4", "L5", "a1", "a2", "l", "v"):
@@ -122,6 +124,10 @@ class RobotParams:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"{name} = {value!r} must be > 0")
+        if len(self.home) != 7 or not all(
+                math.isfinite(h) and a.min_position <= h <= a.max_position
+                for h, a in zip(self.home, self.axes, strict=False)):
+            raise ConfigError(f"home = {self.home!r} must be 7 joints inside their ranges")
         if len(self.tool) != 6 or not all(math.isfinite(t) for t in self.tool):
             raise ConfigError(f"tool = {self.tool!r} must be 6 finite numbers")
         home_reach = self.l**2 - (self.a1**2 + self.a2**2 - 2 * self.a1 * self.a2 * math.cos(
@@ -202,7 +208,7 @@ class RobotParams:
         """
         if not isinstance(config, Mapping):
             raise ConfigError(f"robot config must be a mapping, got {type(config).__name__}")
-        known = {"units", "geometry", "axes", "tcp", "tool", "drives", "singular_margin"}
+        known = {"units", "geometry", "axes", "tcp", "tool", "drives", "singular_margin", "home"}
         for key in config:
             if key not in known:
                 raise ConfigError(f"robot config: unknown key {key!r} (expected one of "
@@ -255,6 +261,17 @@ class RobotParams:
             kwargs[attr] = _number(f"tcp.{key}", value) / 1000.0
         if "tool" in config:
             kwargs["tool"] = tool_from_mm_deg(config["tool"], "tool")
+        if "home" in config:
+            home = config["home"]
+            if not isinstance(home, Mapping):
+                raise ConfigError(f"home = {home!r} must map axis names to mm or deg")
+            home_si: list[float] = []
+            for i, name in enumerate(AXIS_NAMES):
+                if name not in home:
+                    raise ConfigError(f"home.{name} is missing")
+                v = _number(f"home.{name}", home[name])
+                home_si.append(math.radians(v) if ROTARY_AXES[i] else v / 1e3)
+            kwargs["home"] = tuple(home_si)
         if "singular_margin" in config:
             kwargs["singular_margin"] = _number("singular_margin", config["singular_margin"])
         return cls(**kwargs)

@@ -26,3 +26,52 @@ tcp:                 # CP limits of the TCP, and the manual-mode (T1) speed limi
   max_jerk: 40000.0
   manual_velocity: 250.0
 tool: {x: 0.0, y: 0.0, z: 0.0, alpha: 0.0, beta: 0.0, gamma: 0.0}
+# where the simulated drives start: arm folded over the belt start, wrist pointing down
+home: {d1: 100.0, th1: 0.0, th2: 90.0, th3: 0.0, l1: 63.6387, l2: 63.6387, l3: 63.6387}
+# Simulated servo drives (server/drives/params.py has the same defaults and every key's meaning).
+# Motor side in SI: inertia kg m^2, torque N m, current A, voltage V, resistance Ohm, inductance H,
+# friction N m s/rad and N m, speeds rad/s. Load side: load_inertia kg m^2 (rotary) or kg (linear,
+# the moving mass); travel_per_rev mm per motor revolution (linear), gear_ratio motor rev per joint
+# rev (rotary); following_error_window mm or deg; quick_stop_deceleration / _jerk in mm or deg
+# based units (default: the axis max_acceleration / max_jerk above). Times in s, bandwidths in Hz,
+# position_gain in 1/s, watchdog_cycles in 0.5 ms samples. `common` applies to every axis.
+drives:
+  common:
+    max_voltage: 300.0           # DC bus / sqrt(3)
+    current_bandwidth: 1000.0    # current PI, pole-zero cancellation, 16 kHz loop
+    velocity_feedforward: 1.0
+    acceleration_feedforward: 1.0
+    following_error_time: 0.005  # outside the window this long: fault 0x8611
+    overcurrent_factor: 1.5      # trip at 1.5 x max_current: fault 0x2310
+    watchdog_cycles: 200         # 100 ms without a fresh setpoint: quick stop, fault 0x8130
+    quick_stop_option: 2         # CiA 402 0x605A: ramp, then Switch on disabled
+    encoder_timeout: 0.002       # encoder position not refreshed this long: fault 0x7305
+    jitter_buffer: 0.004         # real time, frames without a timestamp: play-out delay
+  d1:  {travel_per_rev: 40.0, load_inertia: 250.0, motor_inertia: 1.0e-3, torque_constant: 1.2,
+        resistance: 0.8, inductance: 5.0e-3, max_current: 15.0, viscous_friction: 1.0e-3,
+        coulomb_friction: 0.5, friction_band: 0.5, brake_torque: 20.0, speed_bandwidth: 100.0,
+        position_gain: 150.0, following_error_window: 2.0}
+  th1: {gear_ratio: 100.0, load_inertia: 20.0, motor_inertia: 3.0e-4, torque_constant: 0.9,
+        resistance: 1.2, inductance: 6.0e-3, max_current: 12.0, viscous_friction: 2.0e-4,
+        coulomb_friction: 0.1, friction_band: 0.5, brake_torque: 8.0, speed_bandwidth: 100.0,
+        position_gain: 150.0, following_error_window: 0.2}
+  th2: {gear_ratio: 100.0, load_inertia: 6.0, motor_inertia: 3.0e-4, torque_constant: 0.9,
+        resistance: 1.2, inductance: 6.0e-3, max_current: 12.0, viscous_friction: 2.0e-4,
+        coulomb_friction: 0.1, friction_band: 0.5, brake_torque: 8.0, speed_bandwidth: 100.0,
+        position_gain: 150.0, following_error_window: 0.2}
+  th3: {gear_ratio: 100.0, load_inertia: 1.0, motor_inertia: 3.0e-4, torque_constant: 0.9,
+        resistance: 1.2, inductance: 6.0e-3, max_current: 12.0, viscous_friction: 2.0e-4,
+        coulomb_friction: 0.1, friction_band: 0.5, brake_torque: 8.0, speed_bandwidth: 100.0,
+        position_gain: 150.0, following_error_window: 0.2}
+  l1:  {travel_per_rev: 10.0, load_inertia: 8.0, motor_inertia: 3.0e-5, torque_constant: 0.35,
+        resistance: 2.0, inductance: 4.0e-3, max_current: 6.0, viscous_friction: 3.0e-5,
+        coulomb_friction: 0.03, friction_band: 1.0, brake_torque: 2.0, speed_bandwidth: 150.0,
+        position_gain: 200.0, following_error_window: 1.0}
+  l2:  {travel_per_rev: 10.0, load_inertia: 8.0, motor_inertia: 3.0e-5, torque_constant: 0.35,
+        resistance: 2.0, inductance: 4.0e-3, max_current: 6.0, viscous_friction: 3.0e-5,
+        coulomb_friction: 0.03, friction_band: 1.0, brake_torque: 2.0, speed_bandwidth: 150.0,
+        position_gain: 200.0, following_error_window: 1.0}
+  l3:  {travel_per_rev: 10.0, load_inertia: 8.0, motor_inertia: 3.0e-5, torque_constant: 0.35,
+        resistance: 2.0, inductance: 4.0e-3, max_current: 6.0, viscous_friction: 3.0e-5,
+        coulomb_friction: 0.03, friction_band: 1.0, brake_torque: 2.0, speed_bandwidth: 150.0,
+        position_gain: 200.0, following_error_window: 1.0}

@@ -1,36 +1,51 @@
-"""The ``agebot`` command: ``serve``, ``drive``, ``check``, ``simulate``."""
+"""The ``agebot`` command.
+
+Subcommands: ``serve`` (the whole cell), ``drive`` (one drive process), ``controller`` (the
+controller process with the API and the store), ``hmi`` (the operator HMI process), ``check``
+(pre-flight check of a recipe), ``simulate`` (a recipe in virtual time through the full stack).
+"""
 
 from __future__ import annotations
 
-import argparse
 import importlib
 import sys
 
+COMMANDS = {
+    "serve": ("server.cli.serve", "start the cell: router, controller, seven drives, HMI"),
+    "drive": ("server.drives.process", "one simulated servo drive (started by serve)"),
+    "controller": ("server.controller.process", "controller, API and store (started by serve)"),
+    "hmi": ("server.hmi.process", "the operator HMI (started by serve)"),
+    "check": ("server.cli.recipe_cmd", "pre-flight check of a recipe"),
+    "simulate": ("server.cli.simulate", "run a recipe in virtual time through the full stack"),
+}
 
-def _not_built(what: str) -> int:
-    print(f"agebot: {what} is not built yet in this version; see README.md for what is.",
-          file=sys.stderr)
-    return 2
+
+def usage() -> str:
+    lines = ["usage: agebot COMMAND [options]   (agebot COMMAND --help for the options)", ""]
+    lines += [f"  {name:<11} {text}" for name, (_, text) in COMMANDS.items()]
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``agebot`` console script."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    parser = argparse.ArgumentParser(prog="agebot", description="AGEBOT cell: simulator, "
-                                     "Zenoh API and operator HMI")
-    parser.add_argument("command", choices=["serve", "drive", "check", "simulate"])
-    if not argv or argv[0] in ("-h", "--help"):
-        parser.print_help()
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args or args[0] in ("-h", "--help"):
+        print(usage())
         return 0
-    args, rest = parser.parse_known_args(argv[:1])
-    rest = argv[1:]
-    if args.command == "drive":
-        try:
-            process = importlib.import_module("server.drives.process")
-        except ImportError:
-            return _not_built("the drive process")
-        return int(process.main(rest))
-    return _not_built(f"'agebot {args.command}'")
+    command, rest = args[0], args[1:]
+    if command not in COMMANDS:
+        print(f"agebot: unknown command {command!r}\n\n{usage()}", file=sys.stderr)
+        return 2
+    module_name = COMMANDS[command][0]
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        if exc.name and exc.name.startswith(module_name.rsplit(".", 1)[0]):
+            print(f"agebot {command}: not built yet in this version ({exc.name} is missing)",
+                  file=sys.stderr)
+            return 2
+        raise
+    return int(module.main(rest))
 
 
 if __name__ == "__main__":

@@ -1,0 +1,904 @@
+"""The 2 kHz interpolator: a queue of motion blocks sampled into ACS setpoints.
+
+:meth:`Interpolator.load` compiles a :class:`~agebot_core.planning.program.MotionProgram`
+before anything moves: every target is resolved (PCS -> MCS -> IK), every CP block (CP
+segments joined by blends) is sampled and checked along its whole path, so bad input is
+refused with a :class:`~agebot_core.errors.PlanningError` naming the field and the value.
+Then :meth:`Interpolator.step` is called once per cycle and returns a :class:`Setpoint`; it
+never raises: problems show in :attr:`Interpolator.status`.
+
+- PTP blocks are planned with ruckig when they start, from the actual state; a PTP with a
+  blend into a CP segment flies into it (arrives with the path's velocity).
+- CP blocks run a :class:`~agebot_core.planning.feedrate.FeedrateGenerator`; the joints come
+  from the IK of the path pose at ``s(t)`` (elbow kept), their rates from the path table.
+- Override (0..1), pause/resume and a controlled stop act on the running motion with the jerk
+  limited: along the path for CP, by a ruckig re-plan (override) or a synchronized ruckig
+  brake (pause, stop) for PTP. E-stop brakes every axis as fast as its limits allow (stop
+  category 1: the caller then disables the drives).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+
+from agebot_core.errors import PlanningError
+from agebot_core.frames import Frame, x_to_mcs
+from agebot_core.kinematics import elbow_of, forward_kinematics, inverse_kinematics_codes
+from agebot_core.params import DEFAULT_PARAMS, RobotParams
+from agebot_core.planning.blend import CompositePath
+from agebot_core.planning.feedrate import (
+    DEFAULT_MARGINS,
+    FeedMargins,
+    FeedrateGenerator,
+    FeedStatus,
+    PathTable,
+    build_table,
+)
+from agebot_core.planning.paths import (
+    Piece,
+    circle_by_centre,
+    circle_through,
+    line_path,
+    nurbs_path,
+    split_at,
+)
+from agebot_core.planning.program import (
+    Circ,
+    Dwell,
+    IoEvent,
+    Lin,
+    MotionProgram,
+    Nurbs,
+    Ptp,
+    Segment,
+)
+from agebot_core.planning.ptp import (
+    PtpTrajectory,
+    jog_velocity,
+    plan_ptp,
+    plan_velocity,
+    resolve_target,
+)
+
+
+class InterpStatus(IntEnum):
+    """What the interpolator is doing (result code of :meth:`Interpolator.step`)."""
+
+    IDLE = 0
+    """Nothing to do; holding the last position."""
+    MOVING = 1
+    PAUSED = 2
+    """Held on the path by :meth:`Interpolator.pause` (or override 0); resumable."""
+    STOPPING = 3
+    """Controlled stop in progress; the queue is dropped once still."""
+    ESTOP = 4
+    """E-stop ramp in progress or done; :meth:`Interpolator.reset` clears it."""
+    ERROR = 5
+    """A block could not be executed at run time; holding. See ``error``."""
+    JOGGING = 6
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """ACS setpoint of one cycle."""
+
+    position: np.ndarray
+    """[m, rad], (7,)."""
+    velocity: np.ndarray
+    """[m/s, rad/s], (7,)."""
+    acceleration: np.ndarray
+    """[m/s^2, rad/s^2], (7,)."""
+    status: InterpStatus
+    segment: int
+    """Program segment being executed (-1 when none)."""
+
+
+@dataclass(frozen=True)
+class Progress:
+    """Where the program is."""
+
+    segment: int
+    """Index of the segment being executed (-1 when idle)."""
+    fraction: float
+    """Done part of that segment, 0..1."""
+    remaining_time: float
+    """Estimate of the time to the end of the queue at the current override [s]."""
+
+
+@dataclass(frozen=True)
+class FiredEvent:
+    """An :class:`IoEvent` the motion has passed."""
+
+    segment: int
+    event: IoEvent
+    time: float
+    """Interpolator time [s] of the cycle it was passed in."""
+
+
+# -- compiled blocks -----------------------------------------------------------------------------
+
+
+@dataclass(eq=False)
+class _PtpBlock:
+    segment: int
+    target: np.ndarray
+    speed: float
+    synchronization: str
+    nominal: float
+    fly: _CpBlock | None = None
+    traj: PtpTrajectory | None = None
+    t: float = 0.0
+    planned_override: float = -1.0
+    braking: bool = False
+
+
+@dataclass(eq=False)
+class _CpBlock:
+    segment: int
+    path: CompositePath
+    table: PathTable
+    segments: list[int]
+    events: list[tuple[float, int, IoEvent]] = field(default_factory=list)
+    entry_s: float = 0.0
+    entry_v: float = 0.0
+    gen: FeedrateGenerator | None = None
+
+
+@dataclass(eq=False)
+class _DwellBlock:
+    segment: int
+    duration: float
+    t: float = 0.0
+
+
+@dataclass(eq=False)
+class _EventBlock:
+    segment: int
+    event: IoEvent
+
+
+_Block = _PtpBlock | _CpBlock | _DwellBlock | _EventBlock
+
+
+def _to_mcs(values: tuple[float, ...], frame: str, pcs: Frame | None) -> np.ndarray:
+    x = np.asarray(values, dtype=float)
+    return x_to_mcs(x, pcs) if frame == "PCS" and pcs is not None else x
+
+
+def _point_to_mcs(values: tuple[float, ...], frame: str, pcs: Frame | None) -> np.ndarray:
+    pt = np.asarray(values, dtype=float)
+    if frame == "PCS" and pcs is not None:
+        return pcs.matrix[:3, :3] @ pt + pcs.matrix[:3, 3]
+    return pt
+
+
+def _vector_to_mcs(values: tuple[float, ...], frame: str, pcs: Frame | None) -> np.ndarray:
+    vec = np.asarray(values, dtype=float)
+    return pcs.matrix[:3, :3] @ vec if frame == "PCS" and pcs is not None else vec
+
+
+def _with_index(exc: PlanningError, k: int, seg: Segment) -> PlanningError:
+    kind = type(seg).__name__.upper()
+    text = str(exc)
+    if text.startswith("segment "):
+        return PlanningError(text)
+    return PlanningError(f"segment {k} ({kind}): {text}")
+
+
+def _cp_pieces(seg: Lin | Circ | Nurbs, x0: np.ndarray, p: RobotParams) -> list[Piece]:
+    """Geometry of one CP segment from the pose ``x0`` (NURBS split at its corners)."""
+    if isinstance(seg, Lin):
+        return [line_path(x0, _to_mcs(seg.target, seg.frame, seg.pcs), p)]
+    if isinstance(seg, Circ):
+        if seg.centre is not None:
+            assert seg.angle is not None
+            end_ori = None
+            if seg.target is not None:
+                end_ori = _to_mcs(seg.target, seg.frame, seg.pcs)[3:]
+            return [circle_by_centre(x0, _point_to_mcs(seg.centre, seg.frame, seg.pcs),
+                                     seg.angle, _vector_to_mcs(seg.normal, seg.frame, seg.pcs),
+                                     end_ori, p)]
+        assert seg.via is not None and seg.target is not None
+        return [circle_through(x0, _point_to_mcs(seg.via, seg.frame, seg.pcs),
+                               _to_mcs(seg.target, seg.frame, seg.pcs), p)]
+    pts = np.array([_point_to_mcs(c, seg.frame, seg.pcs) for c in seg.control_points])
+    ori = None
+    if seg.orientation is not None:
+        ori = np.asarray(seg.orientation, dtype=float)
+        if seg.frame == "PCS" and seg.pcs is not None:
+            ori = x_to_mcs(np.concatenate([pts[-1], ori]), seg.pcs)[3:]
+    path = nurbs_path(x0, pts, None if seg.weights is None else np.array(seg.weights),
+                      None if seg.knots is None else np.array(seg.knots), seg.degree, ori, p)
+    scale = path.length / max(path.tcp_length, 1e-12)
+    return split_at(path, [c * scale for c in path.corner_lengths()])
+
+
+@dataclass
+class _Compiler:
+    p: RobotParams
+    margins: FeedMargins
+    tcp_velocity_limit: float | None
+    q: np.ndarray
+    x: np.ndarray
+    blocks: list[_Block] = field(default_factory=list)
+
+    def compile(self, segments: Sequence[Segment], offset: int = 0) -> list[_Block]:
+        items = list(enumerate(segments, start=offset))
+        # IO markers between two blended CP segments stay inside the block, at the blend
+        attached: dict[int, list[tuple[int, IoEvent]]] = {}
+        kept: list[tuple[int, Segment]] = []
+        k = 0
+        while k < len(items):
+            idx, seg = items[k]
+            kept.append((idx, seg))
+            k += 1
+            if isinstance(seg, Lin | Circ | Nurbs) and seg.blend > 0.0:
+                e = k
+                while e < len(items) and isinstance(items[e][1], IoEvent):
+                    e += 1
+                if e > k and e < len(items) and isinstance(items[e][1], Lin | Circ | Nurbs):
+                    attached[idx] = [(i, ev) for i, ev in items[k:e]]  # type: ignore[misc]
+                    k = e
+        k = 0
+        while k < len(kept):
+            idx, seg = kept[k]
+            if isinstance(seg, Ptp):
+                self._ptp(seg, idx)
+                k += 1
+            elif isinstance(seg, Lin | Circ | Nurbs):
+                k = self._cp_block(kept, k, attached)
+            elif isinstance(seg, Dwell):
+                self.blocks.append(_DwellBlock(idx, float(seg.duration)))
+                k += 1
+            else:
+                assert isinstance(seg, IoEvent)
+                self.blocks.append(_EventBlock(idx, seg))
+                k += 1
+        return self.blocks
+
+    def _ptp(self, seg: Ptp, idx: int) -> None:
+        try:
+            elbow = elbow_of(self.q) if seg.elbow is None else seg.elbow
+            target = resolve_target(np.asarray(seg.target), seg.frame, self.p, seg.pcs, elbow)
+            nominal = plan_ptp(self.q, target, self.p, speed=seg.speed).duration
+        except PlanningError as exc:
+            raise _with_index(exc, idx, seg) from None
+        self.blocks.append(_PtpBlock(idx, target, float(seg.speed), seg.synchronization,
+                                     nominal))
+        self.q = target
+        if seg.frame == "ACS":
+            self.x = forward_kinematics(target, self.p)
+        else:
+            self.x = _to_mcs(seg.target, seg.frame, seg.pcs)
+
+    def _cp_block(self, kept: list[tuple[int, Segment]], k: int,
+                  attached: dict[int, list[tuple[int, IoEvent]]]) -> int:
+        """Compile the CP segments from ``kept[k]`` on; returns the index after them.
+
+        Consecutive CP segments joined by a blend form one block; a zero blend (and a NURBS
+        corner) is an exact stop and ends the block.
+        """
+        elbow = elbow_of(self.q)
+        pieces: list[Piece] = []
+        zones: list[float] = []
+        seg_of: list[int] = []
+        speeds: list[float] = []
+        events: list[tuple[int, int, IoEvent]] = []  # (piece it follows, segment, event)
+        x = self.x
+        j = k
+        blend = 0.0
+        while j < len(kept):
+            idx, seg = kept[j]
+            if not isinstance(seg, Lin | Circ | Nurbs):
+                break
+            if pieces and blend <= 0.0:
+                break
+            if seg.speed > self.p.tcp_max_velocity * (1 + 1e-9):
+                raise PlanningError(f"segment {idx} ({type(seg).__name__.upper()}): speed = "
+                                    f"{seg.speed * 1e3:.4g} mm/s is above the TCP limit "
+                                    f"{self.p.tcp_max_velocity * 1e3:.4g} mm/s")
+            try:
+                new = _cp_pieces(seg, x, self.p)
+            except PlanningError as exc:
+                raise _with_index(exc, idx, seg) from None
+            if pieces:
+                zones.append(blend)
+            zones.extend([0.0] * (len(new) - 1))
+            pieces.extend(new)
+            seg_of.extend([idx] * len(new))
+            speeds.extend([float(seg.speed)] * len(new))
+            events.extend((len(pieces) - 1, i, ev) for i, ev in attached.get(idx, []))
+            x = new[-1].end_x
+            blend = float(seg.blend)
+            j += 1
+        # zero zones (NURBS corners) split the chain into blocks that stop in between
+        start = 0
+        for m_ in range(len(pieces)):
+            if m_ == len(pieces) - 1 or zones[m_] <= 0.0:
+                self._emit_block(pieces[start:m_ + 1], zones[start:m_], seg_of[start:m_ + 1],
+                                 speeds[start:m_ + 1], elbow,
+                                 [(pi - start, s_, e) for pi, s_, e in events
+                                  if start <= pi <= m_])
+                start = m_ + 1
+        return j
+
+    def _emit_block(self, pieces: list[Piece], zones: list[float], seg_of: list[int],
+                    speeds: list[float], elbow: int,
+                    events: list[tuple[int, int, IoEvent]]) -> None:
+        path = CompositePath(pieces, zones, seg_of, speeds)
+        table = build_table(path, self.p, elbow, self.margins,
+                            tcp_velocity_limit=self.tcp_velocity_limit)
+        # an event fires in the middle of the blend after its piece
+        at: list[tuple[float, int, IoEvent]] = []
+        for pi, seg, ev in events:
+            s_mark = path.length
+            for it in path.items:
+                if it.next_piece is not None and it.piece is pieces[pi]:
+                    s_mark = 0.5 * (it.start + it.end)
+                    break
+            at.append((s_mark, seg, ev))
+        at.sort(key=lambda e: e[0])
+        self.blocks.append(_CpBlock(seg_of[0], path, table, seg_of, at))
+        self.q = table.q_nodes[-1].copy()
+        self.x = table.x_nodes[-1].copy()
+
+
+def compile_program(program: MotionProgram | Sequence[Segment], start: np.ndarray,
+                    p: RobotParams = DEFAULT_PARAMS, margins: FeedMargins = DEFAULT_MARGINS,
+                    tcp_velocity_limit: float | None = None, offset: int = 0
+                    ) -> tuple[list[_Block], np.ndarray]:
+    """Resolve and check every segment; returns the blocks and the end joints.
+
+    Raises:
+        PlanningError: naming the segment, the field and the value.
+    """
+    prog = MotionProgram.of(program)
+    q = np.asarray(start, dtype=float).reshape(7)
+    comp = _Compiler(p, margins, tcp_velocity_limit, q.copy(), forward_kinematics(q, p))
+    blocks = comp.compile(prog.segments, offset)
+    # a PTP with a blend flies into a CP block that follows it
+    for a, b in itertools.pairwise(blocks):
+        if isinstance(a, _PtpBlock) and isinstance(b, _CpBlock):
+            seg = prog.segments[a.segment - offset]
+            assert isinstance(seg, Ptp)
+            if seg.blend > 0.0 and np.allclose(a.target, b.table.q_nodes[0], atol=1e-9):
+                a.fly = b
+                b.entry_s = min(float(seg.blend), 0.5 * b.table.length)
+    return blocks, comp.q
+
+
+# -- the interpolator ----------------------------------------------------------------------------
+
+
+class Interpolator:
+    """Samples motion blocks at a fixed cycle into ACS setpoints (see the module docstring)."""
+
+    def __init__(self, params: RobotParams = DEFAULT_PARAMS, dt: float = 0.0005,
+                 position: np.ndarray | Sequence[float] | None = None,
+                 margins: FeedMargins = DEFAULT_MARGINS,
+                 tcp_velocity_limit: float | None = None) -> None:
+        """Args:
+            params: robot parameters and limits.
+            dt: cycle time [s].
+            position: start joints [m, rad]; the home pose of the wrist at d1 = 1 m, arm
+                upright when None.
+            margins: feed-rate margins.
+            tcp_velocity_limit: TCP speed cap [m/s] for CP moves (manual mode: 0.25).
+        """
+        if not (math.isfinite(dt) and dt > 0):
+            raise PlanningError(f"dt = {dt!r} s must be > 0")
+        self.p = params
+        self.dt = float(dt)
+        self.margins = margins
+        self.tcp_velocity_limit = tcp_velocity_limit
+        if position is None:
+            position = [1.0, 0.3, 1.2, -0.3, *([0.0636396] * 3)]
+        self.q = np.asarray(position, dtype=float).reshape(7).copy()
+        self.qd = np.zeros(7)
+        self.qdd = np.zeros(7)
+        self.x = forward_kinematics(self.q, self.p)
+        self.time = 0.0
+        """Interpolator time [s] (cycles times dt)."""
+        self.status = InterpStatus.IDLE
+        self.error = ""
+        """Why the status is ERROR."""
+        self.override = 1.0
+        self._blocks: deque[_Block] = deque()
+        self._active: _Block | None = None
+        self._paused = False
+        self._stopping = False
+        self._brake: PtpTrajectory | None = None
+        self._brake_t = 0.0
+        self._events: list[FiredEvent] = []
+        self._end_q = self.q.copy()
+        self._count = 0
+        self._jog_target: np.ndarray | None = None
+
+    # -- programs --------------------------------------------------------------------------------
+
+    @property
+    def busy(self) -> bool:
+        """True while anything is queued or moving."""
+        return bool(self._active is not None or self._blocks or self._brake is not None
+                    or self.status in (InterpStatus.JOGGING, InterpStatus.STOPPING))
+
+    def load(self, program: MotionProgram | Sequence[Segment]) -> None:
+        """Compile and queue ``program`` after what is queued (all checks happen here).
+
+        Raises:
+            PlanningError: bad input, unreachable target, joint limit, ... (nothing is queued
+                then); also while an E-stop is latched.
+        """
+        if self.status == InterpStatus.ESTOP:
+            raise PlanningError("E-stop is latched: reset first")
+        start = self._end_q if self.busy else self.q
+        blocks, end = compile_program(program, start, self.p, self.margins,
+                                      self.tcp_velocity_limit, self._count)
+        self._count += len(MotionProgram.of(program).segments)
+        self._blocks.extend(blocks)
+        self._end_q = end
+        if self.status in (InterpStatus.IDLE, InterpStatus.ERROR) and blocks:
+            self.status = InterpStatus.MOVING
+            self.error = ""
+
+    def load_compiled(self, blocks: list[_Block], end: np.ndarray, start: np.ndarray) -> None:
+        """Queue blocks made by :func:`compile_program` from ``start`` (in another thread).
+
+        Compiling a CP program takes tens to hundreds of milliseconds: a 2 kHz loop compiles
+        outside the loop and hands the result over with this call.
+
+        Raises:
+            PlanningError: when the queue no longer ends at ``start`` (the robot moved since),
+                or while an E-stop is latched.
+        """
+        if self.status == InterpStatus.ESTOP:
+            raise PlanningError("E-stop is latched: reset first")
+        here = self._end_q if self.busy else self.q
+        if not np.allclose(here, start, atol=1e-9, rtol=0.0):
+            raise PlanningError("the robot moved since the program was planned: plan it again")
+        self._blocks.extend(blocks)
+        self._end_q = np.asarray(end, dtype=float).copy()
+        if self.status in (InterpStatus.IDLE, InterpStatus.ERROR) and blocks:
+            self.status = InterpStatus.MOVING
+            self.error = ""
+
+    def replace(self, program: MotionProgram | Sequence[Segment]) -> None:
+        """Drop the queue and start ``program`` from the current (possibly moving) state.
+
+        The first motion must be a :class:`Ptp` when the robot moves (a CP path starts at rest).
+
+        Raises:
+            PlanningError: as :meth:`load`; the running motion goes on unchanged then.
+        """
+        prog = MotionProgram.of(program)
+        moving = bool(np.any(np.abs(self.qd) > 1e-9) or np.any(np.abs(self.qdd) > 1e-9))
+        first = next((s for s in prog.segments if not isinstance(s, IoEvent)), None)
+        if moving and not isinstance(first, Ptp):
+            raise PlanningError("a new program that starts while the robot moves must begin "
+                                f"with a PTP (got {type(first).__name__})")
+        if self.status == InterpStatus.ESTOP:
+            raise PlanningError("E-stop is latched: reset first")
+        blocks, end = compile_program(prog, self.q, self.p, self.margins,
+                                      self.tcp_velocity_limit, self._count)
+        self._count += len(prog.segments)
+        self._blocks = deque(blocks)
+        self._active = None
+        self._brake = None
+        self._paused = self._stopping = False
+        self._jog_target = None
+        self._end_q = end
+        self.status = InterpStatus.MOVING if blocks else InterpStatus.IDLE
+
+    # -- operator commands ----------------------------------------------------------------------
+
+    def set_override(self, value: float) -> None:
+        """Feed override 0..1 (0 holds the motion like a pause)."""
+        if not (isinstance(value, int | float) and math.isfinite(value) and 0 <= value <= 1):
+            raise PlanningError(f"override = {value!r} must be in 0..1 (0..100 %)")
+        self.override = float(value)
+
+    def pause(self) -> None:
+        """Brake along the path (jerk-limited) and hold; :meth:`resume` goes on."""
+        if self.busy and self.status != InterpStatus.ESTOP:
+            self._paused = True
+
+    def resume(self) -> None:
+        """Go on after :meth:`pause`."""
+        if self._paused and not self._stopping and self.status != InterpStatus.ESTOP:
+            self._paused = False
+            if self.status == InterpStatus.PAUSED:
+                self.status = InterpStatus.MOVING
+
+    def stop(self) -> None:
+        """Controlled stop: brake along the path (jerk-limited), then drop the queue."""
+        if self.busy and self.status != InterpStatus.ESTOP:
+            self._stopping = True
+            self.status = InterpStatus.STOPPING
+
+    def estop(self) -> None:
+        """E-stop (category 1): every axis brakes as fast as its limits allow; latched."""
+        self._blocks.clear()
+        self._active = None
+        self._jog_target = None
+        self._paused = self._stopping = False
+        self._brake = plan_velocity(self.q, self.qd, self.qdd, np.zeros(7), self.p, "none")
+        self._brake_t = 0.0
+        self.status = InterpStatus.ESTOP
+
+    def reset(self) -> None:
+        """Clear an E-stop or an error once at rest; the queue is empty afterwards."""
+        if self.status in (InterpStatus.ESTOP, InterpStatus.ERROR) and self._brake is None:
+            self._blocks.clear()
+            self._active = None
+            self.status = InterpStatus.IDLE
+            self.error = ""
+            self._end_q = self.q.copy()
+
+    def jog(self, velocity: np.ndarray | Sequence[float]) -> None:
+        """Jog in ACS: ramp the axes to ``velocity`` [m/s, rad/s] (zeros: ramp to rest).
+
+        Only when no program runs. Each axis slows so that it stops inside its range.
+
+        Raises:
+            PlanningError: while a program runs or an E-stop is latched.
+        """
+        if self.status == InterpStatus.ESTOP:
+            raise PlanningError("E-stop is latched: reset first")
+        if self._active is not None or self._blocks:
+            raise PlanningError("cannot jog while a program runs: stop it first")
+        v = np.asarray(velocity, dtype=float).reshape(7)
+        if not np.all(np.isfinite(v)):
+            raise PlanningError(f"velocity = {v.tolist()} must be finite")
+        self._jog_target = v
+        self.status = InterpStatus.JOGGING
+
+    def pop_events(self) -> list[FiredEvent]:
+        """The IO events passed since the last call."""
+        out, self._events = self._events, []
+        return out
+
+    # -- progress -------------------------------------------------------------------------------
+
+    @staticmethod
+    def _nominal(block: _Block) -> float:
+        if isinstance(block, _PtpBlock):
+            return block.nominal
+        if isinstance(block, _CpBlock):
+            return block.table.nominal_time
+        if isinstance(block, _DwellBlock):
+            return block.duration
+        return 0.0
+
+    @property
+    def progress(self) -> Progress:
+        """Segment index, fraction of it done, remaining time estimate."""
+        blk = self._active
+        k = max(self.override, 1e-2)
+        rest = sum(self._nominal(b) for b in self._blocks) / k
+        if blk is None:
+            return Progress(-1, 0.0, rest)
+        if isinstance(blk, _PtpBlock):
+            dur = blk.traj.duration if blk.traj is not None else blk.nominal
+            frac = min(blk.t / dur, 1.0) if dur > 0 else 1.0
+            return Progress(blk.segment, frac, max(dur - blk.t, 0.0) + rest)
+        if isinstance(blk, _CpBlock):
+            assert blk.gen is not None
+            seg, frac = blk.path.segment_at(blk.gen.s)
+            return Progress(seg, frac, blk.gen.remaining_time() + rest)
+        if isinstance(blk, _DwellBlock):
+            frac = min(blk.t / blk.duration, 1.0) if blk.duration > 0 else 1.0
+            return Progress(blk.segment, frac, max(blk.duration - blk.t, 0.0) + rest)
+        return Progress(blk.segment, 1.0, rest)
+
+    # -- the cycle ------------------------------------------------------------------------------
+
+    def _setpoint(self, segment: int) -> Setpoint:
+        return Setpoint(self.q, self.qd, self.qdd, self.status, segment)
+
+    def _hold(self) -> None:
+        self.qd = np.zeros(7)
+        self.qdd = np.zeros(7)
+
+    def _fail(self, message: str) -> Setpoint:
+        self.error = message
+        self._blocks.clear()
+        self._active = None
+        # bring what moves to rest in a synchronized, jerk-limited way
+        if np.any(np.abs(self.qd) > 1e-9) or np.any(np.abs(self.qdd) > 1e-9):
+            try:
+                self._brake = plan_velocity(self.q, self.qd, self.qdd, np.zeros(7), self.p,
+                                            "time")
+                self._brake_t = 0.0
+            except PlanningError:
+                self._brake = None
+        self.status = InterpStatus.ERROR
+        return self._run_brake(-1)
+
+    def _run_brake(self, segment: int) -> Setpoint:
+        if self._brake is None:
+            self._hold()
+            return self._setpoint(segment)
+        self._brake_t += self.dt
+        self.q, self.qd, self.qdd = self._brake.at_time(self._brake_t)
+        if self._brake_t >= self._brake.duration - 1e-9:
+            self._brake = None
+            self.qd = np.zeros(7)
+            self.qdd = np.zeros(7)
+        return self._setpoint(segment)
+
+    def step(self) -> Setpoint:
+        """Advance one cycle and return the setpoint. Never raises."""
+        self.time += self.dt
+        try:
+            return self._step()
+        except Exception as exc:  # the loop must go on: report instead
+            return self._fail(f"{type(exc).__name__}: {exc}")
+
+    def _step(self) -> Setpoint:
+        if self.status in (InterpStatus.ESTOP, InterpStatus.ERROR):
+            return self._run_brake(-1)
+        if self.status == InterpStatus.JOGGING:
+            return self._step_jog()
+        while True:
+            if self._active is None:
+                if not self._blocks:
+                    self._hold()
+                    self._paused = self._stopping = False
+                    self.status = InterpStatus.IDLE
+                    self._end_q = self.q.copy()
+                    return self._setpoint(-1)
+                if self._stopping:
+                    self._blocks.clear()
+                    continue
+                self._active = self._blocks.popleft()
+                if not self._activate(self._active):
+                    self._active = None
+                    continue
+            blk = self._active
+            if isinstance(blk, _EventBlock):
+                self._events.append(FiredEvent(blk.segment, blk.event, self.time))
+                self._active = None
+                continue
+            if isinstance(blk, _DwellBlock):
+                return self._step_dwell(blk)
+            if isinstance(blk, _PtpBlock):
+                return self._step_ptp(blk)
+            return self._step_cp(blk)
+
+    def _activate(self, blk: _Block) -> bool:
+        """Prepare a block when it starts; False when there is nothing to do."""
+        if isinstance(blk, _PtpBlock):
+            blk.t = 0.0
+            blk.traj = None
+            blk.planned_override = -1.0
+            return True
+        if isinstance(blk, _CpBlock):
+            if blk.gen is None:
+                blk.gen = FeedrateGenerator(blk.table, self.dt)
+            return True
+        return True
+
+    # PTP ---------------------------------------------------------------------------------------
+
+    def _plan_ptp(self, blk: _PtpBlock) -> None:
+        k = self.override
+        vmax = self.p.max_velocity * blk.speed * max(k, 1e-3)
+        tv = ta = None
+        if blk.fly is not None:
+            tab = blk.fly.table
+            s_e = blk.fly.entry_s
+            i = tab.node(s_e)
+            v_e = 0.8 * k * min(float(tab.brake[i]), float(tab.vel_lim[i]))
+            _, q_e, q1, q2 = tab.evaluate(s_e)
+            tv, ta = q1 * v_e, q2 * v_e * v_e
+            try:
+                blk.traj = plan_ptp(self.q, q_e, self.p, self.qd, self.qdd, tv, ta, blk.speed,
+                                    blk.synchronization, vmax, self.dt)
+                blk.fly.entry_v = v_e
+                blk.target = q_e
+            except PlanningError:
+                blk.fly.entry_s = 0.0
+                blk.fly.entry_v = 0.0
+                blk.target = tab.q_nodes[0].copy()
+                blk.fly = None
+                blk.traj = plan_ptp(self.q, blk.target, self.p, self.qd, self.qdd,
+                                    speed=blk.speed, synchronization=blk.synchronization,
+                                    max_velocity=vmax, dt=self.dt)
+        else:
+            blk.traj = plan_ptp(self.q, blk.target, self.p, self.qd, self.qdd, speed=blk.speed,
+                                synchronization=blk.synchronization, max_velocity=vmax,
+                                dt=self.dt)
+        blk.t = 0.0
+        blk.planned_override = k
+        blk.braking = False
+
+    def _step_ptp(self, blk: _PtpBlock) -> Setpoint:
+        hold = self._paused or self._stopping or self.override <= 0.0
+        if hold:
+            if not blk.braking:
+                blk.traj = plan_velocity(self.q, self.qd, self.qdd, np.zeros(7), self.p, "time",
+                                         self.p.max_acceleration * blk.speed**2,
+                                         self.p.max_jerk * blk.speed**3)
+                blk.t = 0.0
+                blk.braking = True
+        elif blk.braking or blk.traj is None or abs(self.override - blk.planned_override) > 1e-9:
+            self._plan_ptp(blk)
+        assert blk.traj is not None
+        blk.t += self.dt
+        if blk.t >= blk.traj.duration - 1e-9:
+            if blk.braking:
+                self._hold()
+                self.q = blk.traj.at_time(blk.traj.duration)[0]
+                return self._held(blk.segment)
+            self.q = blk.target.copy()
+            if blk.fly is not None:
+                self.qd = blk.traj.target_velocity.copy()
+                _, _, self.qdd = blk.traj.at_time(blk.traj.duration)
+            else:
+                self._hold()
+            self._block_done()
+            return self._setpoint(blk.segment)
+        self.q, self.qd, self.qdd = blk.traj.at_time(blk.t)
+        self.status = InterpStatus.STOPPING if self._stopping else InterpStatus.MOVING
+        return self._setpoint(blk.segment)
+
+    def _block_done(self) -> None:
+        self._active = None
+        if self._stopping and not np.any(self.qd):
+            self._blocks.clear()
+        if not self._blocks and not np.any(self.qd):
+            self._paused = self._stopping = False
+            self.status = InterpStatus.IDLE
+            self._end_q = self.q.copy()
+        else:
+            self.status = InterpStatus.STOPPING if self._stopping else InterpStatus.MOVING
+
+    def _held(self, segment: int) -> Setpoint:
+        """At rest inside a block: either the stop is done or we are paused."""
+        if self._stopping:
+            self._blocks.clear()
+            self._active = None
+            self._stopping = False
+            self._paused = False
+            self.status = InterpStatus.IDLE
+            self._end_q = self.q.copy()
+        else:
+            self.status = InterpStatus.PAUSED
+        return self._setpoint(segment)
+
+    # CP ----------------------------------------------------------------------------------------
+
+    def _step_cp(self, blk: _CpBlock) -> Setpoint:
+        gen = blk.gen
+        assert gen is not None
+        if gen.s == 0.0 and gen.v == 0.0 and blk.entry_s > 0.0 and gen.status == FeedStatus.MOVING:
+            gen.s, gen.v, gen.a = blk.entry_s, blk.entry_v, 0.0
+        gen.override = self.override
+        gen.stopping = self._paused or self._stopping
+        s_before = gen.s
+        status = gen.step()
+        tab = blk.table
+        x, q_tab, q1, q2 = tab.evaluate(gen.s)
+        theta, code = inverse_kinematics_codes(x, self.p, tab.elbow)
+        self.q = theta if int(code) == 0 else q_tab
+        self.x = x
+        v, a = gen.v, gen.a
+        self.qd = q1 * v
+        self.qdd = q2 * (v * v) + q1 * a
+        for s_mark, seg, ev in blk.events:
+            if s_before < s_mark <= gen.s:
+                self._events.append(FiredEvent(seg, ev, self.time))
+        seg, _ = blk.path.segment_at(gen.s)
+        if status == FeedStatus.DONE:
+            self.q = tab.q_nodes[-1].copy()
+            self.x = tab.x_nodes[-1].copy()
+            self._hold()
+            self._block_done()
+            return self._setpoint(seg)
+        if status == FeedStatus.HOLD:
+            self._hold()
+            if self._paused or self._stopping:
+                return self._held(seg)
+            self.status = InterpStatus.PAUSED  # override 0
+            return self._setpoint(seg)
+        self.status = InterpStatus.STOPPING if self._stopping else InterpStatus.MOVING
+        return self._setpoint(seg)
+
+    # dwell and jog -----------------------------------------------------------------------------
+
+    def _step_dwell(self, blk: _DwellBlock) -> Setpoint:
+        self._hold()
+        if self._stopping:
+            return self._held(blk.segment)
+        if self._paused or self.override <= 0.0:
+            self.status = InterpStatus.PAUSED
+            return self._setpoint(blk.segment)
+        blk.t += self.dt
+        self.status = InterpStatus.MOVING
+        if blk.t >= blk.duration - 1e-12:
+            self._block_done()
+        return self._setpoint(blk.segment)
+
+    def _step_jog(self) -> Setpoint:
+        target = self._jog_target if self._jog_target is not None else np.zeros(7)
+        wanted = jog_velocity(self.q, self.qd, target * 1.0, self.p)
+        traj = plan_velocity(self.q, self.qd, self.qdd, wanted, self.p, "none")
+        self.q, self.qd, self.qdd = traj.at_time(self.dt)
+        if not np.any(target) and np.all(np.abs(self.qd) < 1e-9) and np.all(
+                np.abs(self.qdd) < 1e-9):
+            self._hold()
+            self._jog_target = None
+            self.status = InterpStatus.IDLE
+            self._end_q = self.q.copy()
+        return self._setpoint(-1)
+
+
+@dataclass(frozen=True)
+class ProgramSamples:
+    """A whole program sampled at the interpolator cycle."""
+
+    t: np.ndarray
+    """[s], (n,)."""
+    position: np.ndarray
+    """(n, 7) [m, rad]."""
+    velocity: np.ndarray
+    """(n, 7)."""
+    acceleration: np.ndarray
+    """(n, 7)."""
+    segment: np.ndarray
+    """(n,) segment index per sample."""
+    status: np.ndarray
+    """(n,) InterpStatus per sample."""
+
+
+def sample_program(program: MotionProgram | Sequence[Segment], start: np.ndarray,
+                   p: RobotParams = DEFAULT_PARAMS, dt: float = 0.0005,
+                   max_time: float = 600.0, margins: FeedMargins = DEFAULT_MARGINS,
+                   tcp_velocity_limit: float | None = None) -> ProgramSamples:
+    """Run a program from ``start`` [m, rad] to its end, collecting every setpoint.
+
+    The first sample is the start. Raises PlanningError for bad input (as
+    :meth:`Interpolator.load`) or when the program does not finish within ``max_time``.
+    """
+    ip = Interpolator(p, dt, start, margins, tcp_velocity_limit)
+    ip.load(program)
+    rows: list[Setpoint] = [Setpoint(ip.q.copy(), ip.qd.copy(), ip.qdd.copy(), ip.status, -1)]
+    limit = int(max_time / dt)
+    for _ in range(limit):
+        sp = ip.step()
+        rows.append(sp)
+        if not ip.busy and ip.status == InterpStatus.IDLE:
+            break
+        if ip.status == InterpStatus.ERROR:
+            raise PlanningError(f"the program failed while running: {ip.error}")
+    else:
+        raise PlanningError(f"the program did not finish within {max_time} s")
+    n = len(rows)
+    return ProgramSamples(
+        t=np.arange(n) * dt,
+        position=np.array([r.position for r in rows]),
+        velocity=np.array([r.velocity for r in rows]),
+        acceleration=np.array([r.acceleration for r in rows]),
+        segment=np.array([r.segment for r in rows]),
+        status=np.array([int(r.status) for r in rows]),
+    )
+
+
+__all__ = [
+    "FiredEvent",
+    "InterpStatus",
+    "Interpolator",
+    "ProgramSamples",
+    "Progress",
+    "Setpoint",
+    "compile_program",
+    "sample_program",
+]
+

@@ -1,0 +1,275 @@
+"""Point-to-point (PTP), jog and brake moves in ACS with ruckig.
+
+All seven axes move on one time-optimal, jerk-limited ruckig trajectory, synchronized in time
+(all arrive together) or in phase. The start may be any state (non-zero velocity and
+acceleration, so a new PTP can replace a running motion); the target may carry a velocity and
+an acceleration (a fly-by into a CP segment). ``speed`` scales the move in time: velocity limits
+by ``speed``, acceleration by ``speed^2`` and jerk by ``speed^3``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from ruckig import (
+    ControlInterface,
+    DurationDiscretization,
+    InputParameter,
+    Result,
+    Ruckig,
+    Synchronization,
+    Trajectory,
+)
+
+from agebot_core.errors import PlanningError
+from agebot_core.frames import Frame, x_to_mcs
+from agebot_core.kinematics import (
+    elbow_of,
+    explain_ik,
+    inverse_kinematics_codes,
+    limit_message,
+)
+from agebot_core.params import DEFAULT_PARAMS, RobotParams
+
+_SYNC = {"time": Synchronization.Time, "phase": Synchronization.Phase,
+         "none": Synchronization.No}
+_OTG = Ruckig(7)
+_OTG_DT: dict[float, Ruckig] = {}
+
+
+def _otg(dt: float | None) -> Ruckig:
+    if dt is None:
+        return _OTG
+    otg = _OTG_DT.get(dt)
+    if otg is None:
+        otg = _OTG_DT[dt] = Ruckig(7, dt)
+    return otg
+
+
+@dataclass(frozen=True, eq=False)
+class PtpTrajectory:
+    """A planned 7-axis ruckig trajectory; sample it with :meth:`at_time`."""
+
+    trajectory: Trajectory
+    duration: float
+    """[s]."""
+    target_position: np.ndarray
+    """Where it ends [m, rad] (for a velocity move: where it comes to its target velocity)."""
+    target_velocity: np.ndarray
+    """[m/s, rad/s] at the end."""
+
+    def at_time(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(position, velocity, acceleration)`` at ``t`` [s], clamped to [0, duration]."""
+        pos, vel, acc = self.trajectory.at_time(min(max(t, 0.0), self.duration))
+        return np.array(pos), np.array(vel), np.array(acc)
+
+    def sample(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Positions, velocities and accelerations at ``times`` [s], each (n, 7)."""
+        rows = [self.trajectory.at_time(min(max(float(t), 0.0), self.duration)) for t in times]
+        return (np.array([r[0] for r in rows]), np.array([r[1] for r in rows]),
+                np.array([r[2] for r in rows]))
+
+
+def _state(name: str, value: np.ndarray | list[float] | None) -> np.ndarray:
+    if value is None:
+        return np.zeros(7)
+    arr = np.asarray(value, dtype=float).reshape(-1)
+    if arr.size != 7:
+        raise PlanningError(f"{name} has {arr.size} values, expected 7")
+    if not np.all(np.isfinite(arr)):
+        k = int(np.flatnonzero(~np.isfinite(arr))[0])
+        raise PlanningError(f"{name}[{k}] = {float(arr[k])!r} is not a finite number")
+    return arr
+
+
+def scaled_limits(p: RobotParams, speed: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Axis velocity, acceleration and jerk limits scaled in time by ``speed`` (0, 1]."""
+    return p.max_velocity * speed, p.max_acceleration * speed**2, p.max_jerk * speed**3
+
+
+def plan_ptp(current_position: np.ndarray | list[float],
+             target_position: np.ndarray | list[float],
+             p: RobotParams = DEFAULT_PARAMS,
+             current_velocity: np.ndarray | list[float] | None = None,
+             current_acceleration: np.ndarray | list[float] | None = None,
+             target_velocity: np.ndarray | list[float] | None = None,
+             target_acceleration: np.ndarray | list[float] | None = None,
+             speed: float = 1.0, synchronization: str = "time",
+             max_velocity: np.ndarray | None = None, dt: float | None = None) -> PtpTrajectory:
+    """Plan a time-synchronized, jerk-limited PTP in ACS.
+
+    Args:
+        current_position: joints [m, rad], (7,).
+        target_position: joints [m, rad], (7,); must lie inside the joint limits.
+        p: robot parameters (limits).
+        current_velocity: [m/s, rad/s]; zero when None. May exceed the (scaled) limit: ruckig
+            brings it back within.
+        current_acceleration: [m/s^2, rad/s^2]; zero when None.
+        target_velocity: at the target [m/s, rad/s]; zero when None.
+        target_acceleration: at the target; zero when None.
+        speed: time scaling (0, 1] of the axis limits.
+        synchronization: ``time``, ``phase`` (falls back to time where phase is impossible) or
+            ``none``.
+        max_velocity: override of the velocity limits [m/s, rad/s] (e.g. a feed override);
+            acceleration and jerk keep the ``speed`` scaling.
+        dt: control cycle [s]; when given the duration is a whole number of cycles, so the
+            move ends exactly on a cycle.
+
+    Raises:
+        PlanningError: bad input, a target outside a joint limit, a zero or negative speed, or
+            a trajectory that would leave the joint range on its way.
+    """
+    if (isinstance(speed, bool) or not isinstance(speed, int | float) or not math.isfinite(speed)
+            or not 0.0 < speed <= 1.0):
+        raise PlanningError(f"speed = {speed!r} must be in (0, 1] (a fraction of the axis "
+                            "velocity limits)")
+    if synchronization not in _SYNC:
+        raise PlanningError(f"synchronization = {synchronization!r} must be one of "
+                            f"{', '.join(_SYNC)}")
+    start = _state("current_position", current_position)
+    target = _state("target_position", target_position)
+    msg = limit_message(target, p)
+    if msg is not None:
+        raise PlanningError(f"target: {msg}")
+    vmax, amax, jmax = scaled_limits(p, speed)
+    if max_velocity is not None:
+        vmax = np.asarray(max_velocity, dtype=float)
+    inp = InputParameter(7)
+    inp.current_position = start
+    inp.current_velocity = _state("current_velocity", current_velocity)
+    inp.current_acceleration = _state("current_acceleration", current_acceleration)
+    tv = _state("target_velocity", target_velocity)
+    inp.target_position = target
+    inp.target_velocity = tv
+    inp.target_acceleration = _state("target_acceleration", target_acceleration)
+    inp.max_velocity = vmax
+    inp.max_acceleration = amax
+    inp.max_jerk = jmax
+    inp.min_position = p.min_position
+    inp.max_position = p.max_position
+    inp.synchronization = _SYNC[synchronization]
+    if dt is not None:
+        inp.duration_discretization = DurationDiscretization.Discrete
+    traj = Trajectory(7)
+    res = _otg(dt).calculate(inp, traj)
+    if res == Result.ErrorPositionalLimits:
+        raise PlanningError("the PTP from the current motion would leave the joint range on "
+                            "its way (start velocity too high to stop inside the limits)")
+    if res not in (Result.Working, Result.Finished):
+        if synchronization == "phase":
+            return plan_ptp(start, target, p, current_velocity, current_acceleration,
+                            target_velocity, target_acceleration, speed, "time", max_velocity,
+                            dt)
+        raise PlanningError(f"ruckig could not plan the PTP ({res.name})")
+    return PtpTrajectory(traj, float(traj.duration), target, tv)
+
+
+def resolve_target(target: np.ndarray | list[float], frame: str = "ACS",
+                   p: RobotParams = DEFAULT_PARAMS, pcs: Frame | None = None,
+                   elbow: int = 1) -> np.ndarray:
+    """Joints [m, rad] for a target in ACS, MCS or PCS (IK with the given elbow branch).
+
+    Raises:
+        PlanningError: an unreachable pose (the message says "unreachable"), a singular wrist,
+            a joint limit, or a bad frame.
+    """
+    values = _state("target", target)
+    if frame == "ACS":
+        msg = limit_message(values, p)
+        if msg is not None:
+            raise PlanningError(f"target: {msg}")
+        return values
+    if frame == "PCS":
+        if pcs is None:
+            raise PlanningError("frame = 'PCS' needs a pcs frame")
+        values = x_to_mcs(values, pcs)
+    elif frame != "MCS":
+        raise PlanningError(f"frame = {frame!r} must be one of ACS, MCS, PCS")
+    theta, status = inverse_kinematics_codes(values, p, elbow)
+    code = int(status)
+    if code:
+        raise PlanningError(f"target {explain_ik(values, p, elbow, code)}")
+    return theta
+
+
+def plan_ptp_to(current_position: np.ndarray, target: np.ndarray | list[float],
+                frame: str = "ACS", p: RobotParams = DEFAULT_PARAMS, pcs: Frame | None = None,
+                elbow: int | None = None, speed: float = 1.0,
+                current_velocity: np.ndarray | None = None,
+                current_acceleration: np.ndarray | None = None,
+                synchronization: str = "time") -> PtpTrajectory:
+    """Resolve a target (IK for MCS/PCS, keeping the current elbow unless given) and plan.
+
+    Raises:
+        PlanningError: as :func:`resolve_target` and :func:`plan_ptp`.
+    """
+    start = _state("current_position", current_position)
+    branch = elbow_of(start) if elbow is None else elbow
+    goal = resolve_target(target, frame, p, pcs, branch)
+    return plan_ptp(start, goal, p, current_velocity, current_acceleration, speed=speed,
+                    synchronization=synchronization)
+
+
+def plan_velocity(current_position: np.ndarray, current_velocity: np.ndarray | None,
+                  current_acceleration: np.ndarray | None, target_velocity: np.ndarray,
+                  p: RobotParams = DEFAULT_PARAMS, synchronization: str = "none",
+                  max_acceleration: np.ndarray | None = None,
+                  max_jerk: np.ndarray | None = None) -> PtpTrajectory:
+    """Velocity-interface ruckig move: ramp every axis to ``target_velocity``, jerk-limited.
+
+    With ``target_velocity = 0`` and ``synchronization='none'`` this is the fastest stop each
+    axis can make within its acceleration and jerk limits (the E-stop ramp); with ``time``
+    all axes reach their target together (a stop that stays close to the path). The position
+    is not limited: the caller keeps the jog target inside the range (see :func:`jog_velocity`).
+    """
+    inp = InputParameter(7)
+    inp.control_interface = ControlInterface.Velocity
+    inp.current_position = _state("current_position", current_position)
+    inp.current_velocity = _state("current_velocity", current_velocity)
+    inp.current_acceleration = _state("current_acceleration", current_acceleration)
+    tv = _state("target_velocity", target_velocity)
+    inp.target_velocity = tv
+    inp.target_acceleration = np.zeros(7)
+    inp.max_velocity = p.max_velocity
+    inp.max_acceleration = p.max_acceleration if max_acceleration is None else max_acceleration
+    inp.max_jerk = p.max_jerk if max_jerk is None else max_jerk
+    inp.synchronization = _SYNC[synchronization]
+    traj = Trajectory(7)
+    res = _OTG.calculate(inp, traj)
+    if res not in (Result.Working, Result.Finished):
+        raise PlanningError(f"ruckig could not plan the velocity move ({res.name})")
+    end, _, _ = traj.at_time(traj.duration)
+    return PtpTrajectory(traj, float(traj.duration), np.array(end), tv)
+
+
+def jog_velocity(position: np.ndarray, velocity: np.ndarray, wanted: np.ndarray,
+                 p: RobotParams = DEFAULT_PARAMS, margin: float = 1e-3) -> np.ndarray:
+    """Jog velocity per axis [m/s, rad/s] clipped so that each axis can still stop in range.
+
+    Args:
+        position: current joints [m, rad].
+        velocity: current joint velocities.
+        wanted: requested joint velocities (clipped to the axis limits as well).
+        margin: distance [m or rad] kept from each joint limit.
+    """
+    from agebot_core.planning.feedrate import speed_for_distance
+
+    want = np.clip(np.asarray(wanted, dtype=float), -p.max_velocity, p.max_velocity)
+    room_up = np.maximum(p.max_position - margin - position, 0.0)
+    room_dn = np.maximum(position - p.min_position - margin, 0.0)
+    v_up = speed_for_distance(room_up, np.zeros(7), p.max_acceleration, p.max_jerk)
+    v_dn = speed_for_distance(room_dn, np.zeros(7), p.max_acceleration, p.max_jerk)
+    return np.clip(want, -0.9 * v_dn, 0.9 * v_up)
+
+
+__all__ = [
+    "PtpTrajectory",
+    "jog_velocity",
+    "plan_ptp",
+    "plan_ptp_to",
+    "plan_velocity",
+    "resolve_target",
+    "scaled_limits",
+]

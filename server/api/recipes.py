@@ -1,0 +1,247 @@
+"""The ``recipes/*`` verbs: upload, check, list, run (with run history), pause, resume, abort.
+
+A recipe is loaded (YAML, line numbers), checked before anything moves (reach, limits,
+collisions, feasibility: ``agebot_core.checks``) and stored with its check result. Only a
+recipe whose last check passed may run. A run is recorded in the store (start, end,
+outcome, cycle time, trace file) and its 2 kHz trace is saved under ``<data-dir>/traces``.
+Step mode runs one recipe step per ``recipes/step``.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import threading
+import time
+from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from agebot_core.checks import check_recipe
+from agebot_core.frames import Cell
+from agebot_core.params import RobotParams
+from agebot_core.planning import MotionProgram
+from agebot_core.recipe import RecipeError
+from agebot_core.recipe.compiler import CompiledRecipe, compile_recipe
+from server.api.validate import ApiError, flag, number, text
+from server.recipes.loader import LoadedRecipe, load_recipe_located
+from server.store import Store
+
+Handler = Callable[[dict[str, Any]], dict[str, Any]]
+MAX_RUN_WAIT_S = 3 * 3600.0
+CHECK_TIMEOUT_S = 300.0
+
+
+def check_in_worker(text: str, source: str, params: RobotParams, cell: Cell,
+                    points: dict[str, Any], start: Any) -> dict[str, Any]:
+    """Load and check a recipe (runs in the check worker process)."""
+    loaded = load_recipe_located(text, source)
+    return dict(check_recipe(loaded, params, cell, points, start).as_dict())
+
+
+class RecipeService:
+    """Recipe verbs on top of the store and the controller."""
+
+    def __init__(self, store: Store, params: RobotParams, cell: Cell,
+                 controller: Callable[[], Any], emit: Callable[[dict[str, Any]], None],
+                 data_dir: Path | None = None) -> None:
+        self.store = store
+        self.p = params
+        self.cell = cell
+        self._controller = controller
+        self._emit = emit
+        self.trace_dir = (data_dir or Path("data")) / "traces"
+        self._lock = threading.Lock()
+        self._stepping: dict[str, Any] | None = None
+        self._pool = ProcessPoolExecutor(max_workers=1,
+                                         mp_context=multiprocessing.get_context("spawn"))
+
+    def close(self) -> None:
+        """Stop the check worker."""
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
+    @property
+    def ctl(self) -> Any:
+        return self._controller()
+
+    def handlers(self) -> dict[str, tuple[Handler, bool]]:
+        """verb -> (handler, needs the control lease)."""
+        return {
+            "list": (self.v_list, False), "upload": (self.v_upload, False),
+            "check": (self.v_check, False), "runs": (self.v_runs, False),
+            "preview": (self.v_preview, False), "get": (self.v_get, False),
+            "run": (self.v_run, True), "pause": (self.v_pause, True),
+            "resume": (self.v_resume, True), "abort": (self.v_abort, True),
+            "step": (self.v_step, True),
+        }
+
+    # -- checking ---------------------------------------------------------------------------
+    def _points(self) -> dict[str, Any]:
+        return {p.name: {"frame": p.frame, "pcs": p.pcs, "values": list(p.values),
+                         "elbow": p.elbow} for p in self.store.list_points()}
+
+    def _load(self, payload: dict[str, Any]) -> LoadedRecipe:
+        source = text(payload, "source", default="<upload>", max_length=256)
+        try:
+            return load_recipe_located(text(payload, "text", max_length=256 * 1024), source)
+        except RecipeError as exc:
+            raise ApiError(f"recipe refused:\n{exc}", check={
+                "ok": False, "errors": list(exc.errors), "warnings": []}) from exc
+
+    def _check(self, loaded: LoadedRecipe) -> dict[str, Any]:
+        # A check samples the whole recipe at 2 kHz: seconds of CPU. It runs in a worker
+        # process so that it never holds the GIL that the controller's loop needs.
+        future = self._pool.submit(check_in_worker, loaded.text, loaded.source, self.p,
+                                   self.cell, self._points(), self.ctl.current_joints())
+        return future.result(timeout=CHECK_TIMEOUT_S)
+
+    def v_check(self, payload: dict[str, Any]) -> dict[str, Any]:
+        loaded = self._load(payload)
+        return {"recipe": loaded.recipe.recipe, "check": self._check(loaded)}
+
+    def v_upload(self, payload: dict[str, Any]) -> dict[str, Any]:
+        loaded = self._load(payload)
+        check = self._check(loaded)
+        who = str(payload.get("client", ""))[:64]
+        name = loaded.recipe.recipe
+        with self.store.transaction():
+            version = self.store.upload_recipe(name, payload["text"], who=who, check=check)
+            self.store.audit("upload", who=who, detail={"recipe": name, "ok": check["ok"]})
+        return {"name": name, "recipe": name, "version": version.version, "check": check}
+
+    def v_list(self, payload: dict[str, Any]) -> dict[str, Any]:
+        return {"recipes": [r.as_dict() for r in self.store.list_recipes()]}
+
+    def v_get(self, payload: dict[str, Any]) -> dict[str, Any]:
+        return {"recipe": self._stored(text(payload, "name", max_length=64)).as_dict()}
+
+    def v_runs(self, payload: dict[str, Any]) -> dict[str, Any]:
+        limit = int(number(payload, "limit", default=50, low=1, high=1000))
+        return {"runs": [r.as_dict() for r in self.store.list_runs(limit)]}
+
+    def v_preview(self, payload: dict[str, Any]) -> dict[str, Any]:
+        stored = self._stored(text(payload, "name", max_length=64))
+        check = stored.check or {}
+        return {"name": stored.name, "path_mm": check.get("path_mm", []),
+                "cycle_time_s": check.get("cycle_time_s")}
+
+    def _stored(self, name: str) -> Any:
+        stored = self.store.get_recipe(name)
+        if stored is None:
+            raise ApiError(f"name = {name!r} is not an uploaded recipe")
+        return stored
+
+    # -- running ----------------------------------------------------------------------------
+    def _compile(self, name: str) -> tuple[Any, CompiledRecipe]:
+        stored = self._stored(name)
+        check = stored.check or {}
+        if not check.get("ok", False):
+            first = (check.get("errors") or [{}])[0]
+            raise ApiError(f"recipe {name!r} did not pass its check, it is not run: "
+                           f"{first.get('message', 'see recipes/check')} (line "
+                           f"{first.get('line')})")
+        loaded = load_recipe_located(stored.text, name)
+        compiled = compile_recipe(loaded.recipe, self.cell, self.p, self._points(),
+                                  self.ctl.current_joints())
+        return stored, compiled
+
+    def v_run(self, payload: dict[str, Any]) -> dict[str, Any]:
+        name = text(payload, "name", max_length=64)
+        holder = payload["_holder"]
+        step_mode = flag(payload, "step_mode")
+        stored, compiled = self._compile(name)
+        run_id = self.store.start_run(name, stored.sha256, who=holder,
+                                      detail={"step_mode": step_mode})
+        self.store.audit("run", who=holder, detail={"recipe": name, "run": run_id})
+        self._emit({"schema": "agebot.event/1", "t": time.time(), "kind": "recipe_started",
+                    "recipe": name, "run": run_id})
+        if step_mode:
+            with self._lock:
+                self._stepping = {"name": name, "compiled": compiled, "next": 0,
+                                  "run": run_id, "t0": time.monotonic(), "holder": holder}
+            return {"run": run_id, "step_mode": True, "steps": len(compiled.items)}
+        motion = self._start(compiled, compiled.program(), name, holder, run_id, 0)
+        watcher = threading.Thread(target=self._finish, args=(motion, name, run_id, compiled),
+                                   daemon=True, name=f"agebot-run-{run_id}")
+        watcher.start()
+        if not flag(payload, "wait"):
+            return {"run": run_id, "motion_id": motion.motion_id}
+        timeout = number(payload, "timeout", default=0.0, low=0.0, high=MAX_RUN_WAIT_S) \
+            or MAX_RUN_WAIT_S
+        watcher.join(timeout)
+        run = self.store.get_run(run_id)
+        result = run.as_dict() if run is not None else {}
+        if motion.outcome != "done":
+            raise ApiError(f"recipe {name!r} {motion.outcome}: {motion.error}", run=result)
+        return {"run": run_id, "outcome": "completed", "cycle_time_s": result.get(
+            "cycle_time_s"), "chambers": motion.meta.get("chamber_times", {})}
+
+    def _start(self, compiled: CompiledRecipe, program: MotionProgram, name: str, holder: str,
+               run_id: int, first_item: int) -> Any:
+        ctl = self.ctl
+        planned = ctl.compile(program, compiled.params)
+        items = [(getattr(item, "path", ""), item.chamber) for item in compiled.items]
+        was_recording = ctl.trace is not None
+        if not was_recording:
+            ctl.call(lambda: ctl.cmd_record(True))
+        return ctl.call(lambda: ctl.cmd_execute(
+            planned, "recipe", name, holder, recipe=name, run=run_id, items=items,
+            first_item=first_item, own_trace=not was_recording))
+
+    def _finish(self, motion: Any, name: str, run_id: int, compiled: CompiledRecipe) -> None:
+        motion.done.wait()
+        outcome = {"done": "completed", "aborted": "aborted"}.get(motion.outcome, "failed")
+        trace_path = None
+        ctl = self.ctl
+        if motion.meta.get("own_trace"):
+            ctl.call(lambda: ctl.cmd_record(False))
+            trace = ctl.last_trace
+            if trace is not None:
+                self.trace_dir.mkdir(parents=True, exist_ok=True)
+                trace_path = str(trace.save(self.trace_dir / f"run-{run_id}.csv"))
+        self.store.finish_run(run_id, outcome, cycle_time_s=motion.ended - motion.started,  # type: ignore[arg-type]
+                              trace_path=trace_path,
+                              detail={"error": motion.error,
+                                      "chambers": motion.meta.get("chamber_times", {})})
+        self._emit({"schema": "agebot.event/1", "t": time.time(), "kind": "recipe_done",
+                    "recipe": name, "run": run_id, "outcome": outcome})
+
+    def v_step(self, payload: dict[str, Any]) -> dict[str, Any]:
+        with self._lock:
+            stepping = self._stepping
+        if stepping is None:
+            raise ApiError("recipes/step: no recipe runs in step mode (recipes/run with "
+                           "step_mode true)")
+        compiled: CompiledRecipe = stepping["compiled"]
+        k = stepping["next"]
+        program = compiled.program()
+        segment = program.segments[k]
+        motion = self._start(compiled, MotionProgram((segment,)), stepping["name"],
+                             payload["_holder"], stepping["run"], k)
+        motion.done.wait(MAX_RUN_WAIT_S)
+        stepping["next"] = k + 1
+        done = stepping["next"] >= len(program.segments)
+        if motion.outcome != "done" or done:
+            with self._lock:
+                self._stepping = None
+            outcome = "completed" if motion.outcome == "done" else "aborted"
+            self.store.finish_run(stepping["run"], outcome,  # type: ignore[arg-type]
+                                  cycle_time_s=time.monotonic() - stepping["t0"])
+        return {"step": k, "path": getattr(compiled.items[k], "path", ""),
+                "outcome": motion.outcome, "finished": done}
+
+    def v_pause(self, payload: dict[str, Any]) -> dict[str, Any]:
+        return dict(self.ctl.call(self.ctl.cmd_pause))
+
+    def v_resume(self, payload: dict[str, Any]) -> dict[str, Any]:
+        return dict(self.ctl.call(self.ctl.cmd_resume))
+
+    def v_abort(self, payload: dict[str, Any]) -> dict[str, Any]:
+        with self._lock:
+            stepping, self._stepping = self._stepping, None
+        if stepping is not None:
+            self.store.finish_run(stepping["run"], "aborted",
+                                  cycle_time_s=time.monotonic() - stepping["t0"])
+            if self.ctl.motion is None:
+                return {"aborting": False, "run": stepping["run"]}
+        return dict(self.ctl.call(self.ctl.cmd_abort))

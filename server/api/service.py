@@ -1,0 +1,422 @@
+"""The public Zenoh API: queryables ``agebot/<id>/api/<verb>`` (docs/api.md).
+
+JSON in, JSON out, mm and degrees. Every reply is ``{"ok": true, ...}`` or
+``{"ok": false, "error": "<message naming the field, the value and the limit>"}``. Motion
+verbs need the control lease (``control/acquire``); ``estop`` and ``stop`` are accepted from
+anyone; reads are open to every client.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import TimeoutError as FutureTimeout
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from agebot_core.errors import AgebotError
+from agebot_core.frames import Cell, Frame, x_from_mcs, x_to_mcs
+from agebot_core.kinematics import forward_kinematics, inverse_kinematics
+from agebot_core.params import AXIS_NAMES, X_NAMES, RobotParams
+from agebot_core.units import joints_from_display, joints_to_display, x_from_display, x_to_display
+from server.api import moves
+from server.api.lease import ControlLease
+from server.api.validate import (
+    ApiError,
+    axis_index,
+    flag,
+    frame_and_names,
+    number,
+    optional_text,
+    parse_payload,
+    text,
+    vector,
+)
+from server.bus import codecs, keys
+from server.controller.controller import Controller, ControllerError
+from server.store import Store, StoreError
+
+Handler = Callable[[dict[str, Any]], dict[str, Any]]
+FAULTS = {"overcurrent": codecs.Injection.OVERCURRENT,
+          "encoder_freeze": codecs.Injection.ENCODER_FREEZE,
+          "following_error": codecs.Injection.FOLLOWING_ERROR}
+MAX_WAIT_S = 3600.0
+
+
+class ApiService:
+    """Serves the API of one robot from the controller process."""
+
+    def __init__(self, session: zenoh.Session, robot_id: str, controller: Controller,
+                 store: Store, params: RobotParams, cell: Cell,
+                 restart_drive: Callable[[str], dict[str, Any]] | None = None,
+                 recipes: Any = None) -> None:
+        self.session = session
+        self.robot_id = robot_id
+        self.ctl = controller
+        self.store = store
+        self.p = params
+        self.cell = cell
+        self._restart_drive = restart_drive
+        self.recipes = recipes
+        self.lease = ControlLease(on_expire=self._lease_expired)
+        self.handlers: dict[str, tuple[Handler, bool]] = {}
+        """verb -> (handler, needs the lease)."""
+        self._register()
+        self._prefix = keys.api_key(robot_id, "state").rsplit("/", 1)[0] + "/"
+        self._pool = ThreadPoolExecutor(max_workers=16, thread_name_prefix="agebot-api")
+        self._queryable = session.declare_queryable(keys.api_wildcard(robot_id), self._on_query)
+        self._watchdog = threading.Thread(target=self._watch_lease, daemon=True,
+                                          name="agebot-lease")
+        self._stop = threading.Event()
+        self._watchdog.start()
+
+    def close(self) -> None:
+        """Undeclare the queryable."""
+        self._stop.set()
+        self._queryable.undeclare()
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
+    # -- dispatch ---------------------------------------------------------------------------
+    def _register(self) -> None:
+        open_verbs: dict[str, Handler] = {
+            "state": self.v_state, "estop": self.v_estop, "stop": self.v_stop,
+            "control/acquire": self.v_acquire, "control/release": self.v_release,
+            "control/renew": self.v_renew, "control/status": self.v_control_status,
+            "points/list": self.v_points_list, "points/get": self.v_points_get,
+            "points/save": self.v_points_save, "points/delete": self.v_points_delete,
+            "points/rename": self.v_points_rename, "frames/list": self.v_frames_list,
+            "kinematics/forward": self.v_forward, "kinematics/inverse": self.v_inverse,
+            "motion/wait": self.v_motion_wait, "login": self.v_login,
+            "trace/last": self.v_trace_last, "alarms": self.v_alarms,
+        }
+        lease_verbs: dict[str, Handler] = {
+            "enable": self.v_enable, "disable": self.v_disable, "reset": self.v_reset,
+            "override": self.v_override, "jog": self.v_jog, "move": self.v_move,
+            "drives/restart": self.v_drive_restart, "drives/inject_fault": self.v_inject,
+            "trace/record": self.v_trace_record,
+        }
+        for verb, handler in open_verbs.items():
+            self.handlers[verb] = (handler, False)
+        for verb, handler in lease_verbs.items():
+            self.handlers[verb] = (handler, True)
+        if self.recipes is not None:
+            for verb, (handler, needs) in self.recipes.handlers().items():
+                self.handlers[f"recipes/{verb}"] = (handler, needs)
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        # Zenoh calls back on one thread: a verb that waits (move with wait, enable) must not
+        # hold up the others (lease renewals, jogs, E-stop), so each runs on a worker.
+        key = str(query.key_expr)
+        verb = key[len(self._prefix):] if key.startswith(self._prefix) else key
+        raw = query.payload.to_bytes() if query.payload is not None else b""
+        self._pool.submit(self._answer, query, verb, raw)
+
+    def _answer(self, query: zenoh.Query, verb: str, raw: bytes) -> None:
+        reply = self.dispatch(verb, raw)
+        try:
+            query.reply(query.key_expr, json.dumps(reply, allow_nan=False,
+                                                   default=_json_default))
+        finally:
+            query.drop()
+
+    def dispatch(self, verb: str, raw: bytes) -> dict[str, Any]:
+        """Handle one request; never raises."""
+        entry = self.handlers.get(verb)
+        if entry is None:
+            return {"ok": False, "error": f"unknown verb {verb!r} (known: "
+                                          f"{', '.join(sorted(self.handlers))})"}
+        handler, needs_lease = entry
+        try:
+            payload = parse_payload(raw)
+            if needs_lease:
+                payload["_holder"] = self.lease.check(_lease_of(payload), verb)
+            result = handler(payload)
+            return {"ok": True, **result}
+        except ApiError as exc:
+            return {**exc.extra, "ok": False, "error": str(exc)}
+        except (ControllerError, StoreError, PermissionError, AgebotError) as exc:
+            return {"ok": False, "error": str(exc)}
+        except (FutureTimeout, TimeoutError):
+            return {"ok": False, "error": f"{verb}: the controller did not answer in time"}
+        except Exception as exc:  # a bug must not kill the API; it is reported as such
+            return {"ok": False, "error": f"{verb}: internal error {type(exc).__name__}: {exc}"}
+
+    def _lease_expired(self, holder: str) -> None:
+        self.ctl.call(lambda: self.ctl.raise_alarm(
+            "lease_expired", f"control lease of {holder!r} expired: robot stopped"))
+        self.ctl.call(self.ctl.cmd_stop)
+        self.store.audit("lease_expired", who=holder)
+
+    def _watch_lease(self) -> None:
+        while not self._stop.wait(0.1):
+            try:
+                self.lease.expire_if_due()
+            except Exception:
+                continue
+
+    # -- cell state and control -------------------------------------------------------------
+    def v_state(self, payload: dict[str, Any]) -> dict[str, Any]:
+        state = self.ctl.latest_state()
+        if not state:
+            raise ApiError("state: the controller is starting (no state yet)")
+        state["control"] = {"holder": self.lease.holder()}
+        return {"state": state}
+
+    def v_alarms(self, payload: dict[str, Any]) -> dict[str, Any]:
+        return {"alarms": self.ctl.latest_state().get("alarms", [])}
+
+    def v_acquire(self, payload: dict[str, Any]) -> dict[str, Any]:
+        holder = text(payload, "holder", default=payload.get("client"), max_length=64)
+        info = self.lease.acquire(holder, _lease_of(payload))
+        self.store.audit("control_acquire", who=holder)
+        return {"holder": info.holder, "lease": info.token, "ttl_s": self.lease.ttl}
+
+    def v_release(self, payload: dict[str, Any]) -> dict[str, Any]:
+        holder = self.lease.release(_lease_of(payload))
+        self.store.audit("control_release", who=holder)
+        return {"released": holder}
+
+    def v_renew(self, payload: dict[str, Any]) -> dict[str, Any]:
+        return {"holder": self.lease.check(_lease_of(payload), "control/renew")}
+
+    def v_control_status(self, payload: dict[str, Any]) -> dict[str, Any]:
+        return {"holder": self.lease.holder()}
+
+    def v_enable(self, payload: dict[str, Any]) -> dict[str, Any]:
+        result = self.ctl.call_async(self.ctl.cmd_enable, timeout=15.0)
+        self.store.audit("enable", who=payload["_holder"])
+        return dict(result)
+
+    def v_disable(self, payload: dict[str, Any]) -> dict[str, Any]:
+        self.store.audit("disable", who=payload["_holder"])
+        return dict(self.ctl.call(self.ctl.cmd_disable))
+
+    def v_reset(self, payload: dict[str, Any]) -> dict[str, Any]:
+        result = self.ctl.call(self.ctl.cmd_reset)
+        self.store.audit("reset", who=payload["_holder"])
+        return dict(result)
+
+    def v_stop(self, payload: dict[str, Any]) -> dict[str, Any]:
+        return dict(self.ctl.call(self.ctl.cmd_stop))
+
+    def v_estop(self, payload: dict[str, Any]) -> dict[str, Any]:
+        who = str(payload.get("client", "unknown"))[:64]
+        result = self.ctl.call(lambda: self.ctl.cmd_estop(who))
+        self.store.audit("estop", who=who)
+        return dict(result)
+
+    def v_override(self, payload: dict[str, Any]) -> dict[str, Any]:
+        value = number(payload, "value", low=0.0, high=100.0, unit="%")
+        return dict(self.ctl.call(lambda: self.ctl.cmd_override(value / 100.0)))
+
+    # -- jog and move -----------------------------------------------------------------------
+    def _pcs(self, name: str | None) -> Frame | None:
+        if name is None:
+            return None
+        stored = self.store.get_frame(name)
+        if stored is not None:
+            ox, oy, oz = (float(v) / 1e3 for v in stored.origin_mm)
+            rx, ry, rz = (float(v) for v in np.radians(stored.rotation_deg))
+            return Frame(name, (ox, oy, oz), (rx, ry, rz))
+        try:
+            return self.cell.frame(name)
+        except AgebotError as exc:
+            raise ApiError(str(exc)) from exc
+
+    def v_jog(self, payload: dict[str, Any]) -> dict[str, Any]:
+        holder = payload["_holder"]
+        if flag(payload, "stop"):
+            return dict(self.ctl.call(self.ctl.cmd_jog_stop))
+        frame, pcs_name = frame_and_names(payload, "ACS")
+        index = axis_index(frame, payload.get("axis"))
+        pcs = self._pcs(pcs_name)
+        if payload.get("step") is not None:
+            request = moves.jog_step_request(payload, frame, index, pcs_name, self.p)
+            return self._run_move(request, holder)
+        velocity = number(payload, "velocity", low=-1.0, high=1.0, unit="of the jog maximum")
+        result = self.ctl.call(lambda: self.ctl.cmd_jog(frame, index, velocity, pcs, holder))
+        return dict(result)
+
+    def v_move(self, payload: dict[str, Any]) -> dict[str, Any]:
+        return self._run_move(payload, payload["_holder"])
+
+    def _run_move(self, payload: dict[str, Any], holder: str) -> dict[str, Any]:
+        program, label = moves.build_program(
+            payload, self.p, self.ctl.current_joints(), self.ctl.elbow, self._pcs, self._point)
+        wait = flag(payload, "wait", default=False)
+        compiled = self.ctl.compile(program)
+        motion = self.ctl.call(lambda: self.ctl.cmd_execute(compiled, "move", label, holder))
+        if not wait:
+            return {"motion_id": motion.motion_id, "accepted": True}
+        timeout = number(payload, "timeout", default=MAX_WAIT_S, low=0.0, high=MAX_WAIT_S,
+                         unit="s")
+        return self._wait(motion, timeout)
+
+    def _wait(self, motion: Any, timeout: float) -> dict[str, Any]:
+        if not motion.done.wait(timeout):
+            return {"motion_id": motion.motion_id, "outcome": "running", "waited_s": timeout}
+        result = motion.result()
+        if result["outcome"] != "done":
+            raise ApiError(f"motion {motion.motion_id} {result['outcome']}: "
+                           f"{result.get('error') or 'stopped before the end'}")
+        return result
+
+    def v_motion_wait(self, payload: dict[str, Any]) -> dict[str, Any]:
+        motion_id = text(payload, "motion_id", max_length=32)
+        motion = self.ctl.motions.get(motion_id)
+        if motion is None:
+            raise ApiError(f"motion_id = {motion_id!r} is not a known motion")
+        timeout = number(payload, "timeout", default=60.0, low=0.0, high=MAX_WAIT_S, unit="s")
+        return self._wait(motion, timeout)
+
+    # -- points and frames ------------------------------------------------------------------
+    def _point(self, name: str) -> dict[str, Any]:
+        point = self.store.get_point(name)
+        if point is None:
+            raise ApiError(f"target = {name!r} is not a taught point")
+        return point.as_dict()
+
+    def v_points_list(self, payload: dict[str, Any]) -> dict[str, Any]:
+        return {"points": [p.as_dict() for p in self.store.list_points()]}
+
+    def v_points_get(self, payload: dict[str, Any]) -> dict[str, Any]:
+        return {"point": self._point(text(payload, "name", max_length=64))}
+
+    def v_points_save(self, payload: dict[str, Any]) -> dict[str, Any]:
+        name = text(payload, "name", max_length=64)
+        frame, pcs_name = frame_and_names(payload, "MCS")
+        pcs = self._pcs(pcs_name)
+        who = str(payload.get("client", ""))[:64]
+        if payload.get("values") is not None:
+            names = AXIS_NAMES if frame == "ACS" else X_NAMES
+            values = vector(payload, "values", 7, names)
+            self._check_point(frame, values, pcs)
+        else:
+            joints = self.ctl.current_joints()
+            if frame == "ACS":
+                values = joints_to_display(joints).tolist()
+            else:
+                x = forward_kinematics(joints, self.p)
+                values = x_to_display(x if pcs is None else x_from_mcs(x, pcs)).tolist()
+        elbow = self.ctl.elbow
+        with self.store.transaction():
+            replaced = self.store.save_point(name, frame, values, pcs=pcs_name,  # type: ignore[arg-type]
+                                             elbow=elbow,
+                                             who=who)
+            self.store.audit("teach", who=who, detail={"name": name, "frame": frame,
+                                                       "pcs": pcs_name})
+        point = self._point(name)
+        self.ctl.emit("point_saved", point=point, replaced=replaced)
+        return {"point": point, "replaced": replaced}
+
+    def _check_point(self, frame: str, values: list[float], pcs: Frame | None) -> None:
+        if frame == "ACS":
+            from agebot_core.kinematics import check_joint_limits
+
+            check_joint_limits(joints_from_display(values), self.p)
+        else:
+            x = x_from_display(values)
+            inverse_kinematics(x if pcs is None else x_to_mcs(x, pcs), self.p, self.ctl.elbow)
+
+    def v_points_delete(self, payload: dict[str, Any]) -> dict[str, Any]:
+        name = text(payload, "name", max_length=64)
+        who = str(payload.get("client", ""))[:64]
+        with self.store.transaction():
+            if not self.store.delete_point(name):
+                raise ApiError(f"name = {name!r} is not a taught point")
+            self.store.audit("point_delete", who=who, detail={"name": name})
+        return {"deleted": name}
+
+    def v_points_rename(self, payload: dict[str, Any]) -> dict[str, Any]:
+        name = text(payload, "name", max_length=64)
+        new = text(payload, "new_name", max_length=64)
+        who = str(payload.get("client", ""))[:64]
+        with self.store.transaction():
+            point = self.store.rename_point(name, new, who=who)
+            self.store.audit("point_rename", who=who, detail={"name": name, "new_name": new})
+        return {"point": point.as_dict()}
+
+    def v_frames_list(self, payload: dict[str, Any]) -> dict[str, Any]:
+        frames = {n: {"origin": [v * 1e3 for v in f.origin],
+                      "rotation": np.degrees(f.rotation).tolist(), "source": "cell"}
+                  for n, f in self.cell.frames.items()}
+        for f in self.store.list_frames():
+            frames[f.name] = {"origin": list(f.origin_mm), "rotation": list(f.rotation_deg),
+                              "source": "store"}
+        return {"frames": frames}
+
+    # -- kinematics -------------------------------------------------------------------------
+    def v_forward(self, payload: dict[str, Any]) -> dict[str, Any]:
+        joints = joints_from_display(vector(payload, "joints", 7, AXIS_NAMES))
+        return {"X": x_to_display(forward_kinematics(joints, self.p)).tolist(),
+                "units": "mm, deg"}
+
+    def v_inverse(self, payload: dict[str, Any]) -> dict[str, Any]:
+        x = x_from_display(vector(payload, "X", 7, X_NAMES))
+        elbow = int(number(payload, "elbow", default=1, low=-1, high=1))
+        if elbow not in (1, -1):
+            raise ApiError(f"elbow = {elbow} must be +1 or -1")
+        return {"joints": joints_to_display(inverse_kinematics(x, self.p, elbow)).tolist(),
+                "units": "mm, deg"}
+
+    # -- commissioning ----------------------------------------------------------------------
+    def v_drive_restart(self, payload: dict[str, Any]) -> dict[str, Any]:
+        axis = text(payload, "axis", choices=AXIS_NAMES)
+        if self.ctl.state.value in ("moving", "stopping"):
+            raise ApiError("drives/restart refused: the robot is moving")
+        if self._restart_drive is None:
+            raise ApiError("drives/restart: this cell has no supervisor (not started by serve)")
+        self.store.audit("drive_restart", who=payload["_holder"], detail={"axis": axis})
+        return self._restart_drive(axis)
+
+    def v_inject(self, payload: dict[str, Any]) -> dict[str, Any]:
+        axis = text(payload, "axis", choices=AXIS_NAMES)
+        fault = text(payload, "fault", choices=tuple(FAULTS))
+        value = number(payload, "value", default=0.0)
+        self.store.audit("inject_fault", who=payload["_holder"],
+                         detail={"axis": axis, "fault": fault})
+        index = AXIS_NAMES.index(axis)
+        return dict(self.ctl.call(lambda: self.ctl.cmd_inject(index, FAULTS[fault], value)))
+
+    def v_trace_record(self, payload: dict[str, Any]) -> dict[str, Any]:
+        on = flag(payload, "on", default=True)
+        return dict(self.ctl.call(lambda: self.ctl.cmd_record(on)))
+
+    def v_trace_last(self, payload: dict[str, Any]) -> dict[str, Any]:
+        trace = self.ctl.last_trace
+        if trace is None:
+            raise ApiError("trace/last: no trace recorded yet (record one with trace/record or "
+                           "run a recipe)")
+        return {"csv": trace.to_csv(), "rows": len(trace)}
+
+    def v_login(self, payload: dict[str, Any]) -> dict[str, Any]:
+        user = text(payload, "user", max_length=64)
+        password = text(payload, "password", max_length=1024)
+        role = self.store.verify_user(user, password)
+        if role is None:
+            self.store.audit("login_failed", who=user)
+            time.sleep(0.2)
+            raise ApiError(f"login refused for user = {user!r}: wrong user name or password")
+        self.store.audit("login", who=user, detail={"role": role})
+        return {"user": user, "role": role}
+
+
+def _lease_of(payload: dict[str, Any]) -> str | None:
+    value = payload.get("lease")
+    return value if isinstance(value, str) else None
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
+
+
+__all__ = ["ApiService", "optional_text"]

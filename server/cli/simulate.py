@@ -1,0 +1,330 @@
+"""``agebot simulate RECIPE``: a recipe through the full stack in virtual time.
+
+1. The pre-flight check (as ``agebot check``); a refused recipe is not simulated (exit 1).
+2. An embedded Zenoh router on a free loopback port (multicast scouting off), the controller
+   process (``agebot controller --virtual-time``, with a scratch store) and seven
+   ``agebot drive --virtual-time`` processes started at the recipe's start joints; with
+   ``--inproc-drives`` the seven drive models run in this process instead (one Zenoh session,
+   the same drive code and bus).
+3. Through the Python client (``server/client.py``): take control, enable, record the trace
+   (``trace/record``), upload and run the recipe, wait for its end (a progress bar on stderr),
+   stop recording, fetch the 2 kHz trace.
+4. ``--trace out.csv``: the trace; ``--report out.json``: cycle time in total and per chamber,
+   max following error per axis, limit violations of the commanded samples, wall time and
+   real-time factor (simulated time / wall time).
+
+Exit status: 0 when the run ends cleanly with no limit violation, 1 when the check refuses the
+recipe or the run fails, 2 on usage errors. Every process started is stopped on the way out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import csv
+import io
+import itertools
+import json
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agebot_core.checks.limits import check_trajectory
+from agebot_core.checks.preflight import CheckReport
+from agebot_core.params import AXIS_NAMES, ROTARY_AXES, RobotParams
+from agebot_core.recipe.compiler import DEFAULT_START
+from server.cli.recipe_cmd import UsageError, _Parser, add_common_arguments, run_check
+
+DT = 0.0005
+ROBOT_ID = "agebot1"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="agebot simulate", description="Run a recipe through the full stack "
+                     "(controller, interpolator, seven drives over Zenoh) in virtual time.")
+    parser.add_argument("recipe", help="recipe file (YAML)")
+    add_common_arguments(parser)
+    parser.add_argument("--trace", default=None, metavar="CSV", help="write the 2 kHz trace")
+    parser.add_argument("--report", default=None, metavar="JSON", help="write the run report")
+    parser.add_argument("--inproc-drives", action="store_true",
+                        help="run the seven drive models in this process")
+    parser.add_argument("--port", type=int, default=0, help="router port (default: a free one)")
+    parser.add_argument("--timeout", type=float, default=1800.0,
+                        help="wall-time limit of the run [s]")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return parser
+
+
+def free_port() -> int:
+    """A free TCP port on the loopback interface."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _display(joints: list[float] | tuple[float, ...]) -> list[float]:
+    return [v * (180.0 / np.pi if ROTARY_AXES[i] else 1000.0) for i, v in enumerate(joints)]
+
+
+class Cell:
+    """The processes of one simulated cell; a context manager that always cleans up."""
+
+    def __init__(self, args: argparse.Namespace, endpoint: str, start: list[float],
+                 data_dir: Path) -> None:
+        self.args = args
+        self.endpoint = endpoint
+        self.start_mm_deg = _display(start)
+        self.data_dir = data_dir
+        self.router: Any = None
+        self.children: list[subprocess.Popen[bytes]] = []
+        self.drive_session: Any = None
+        self.drives: list[Any] = []
+
+    def _argv(self, command: str, *extra: str) -> list[str]:
+        argv = [sys.executable, "-m", "server.cli", command, "--robot-id", ROBOT_ID,
+                "--connect", self.endpoint, "--virtual-time"]
+        if self.args.config:
+            argv += ["--config", self.args.config]
+        return argv + list(extra)
+
+    def __enter__(self) -> Cell:
+        from server.bus.zenoh_session import open_session
+
+        self.router = open_session("router", listen=[self.endpoint])
+        extra = ["--data-dir", str(self.data_dir)]
+        if self.args.cell:
+            extra += ["--cell", self.args.cell]
+        self.children.append(subprocess.Popen(self._argv("controller", *extra),
+                                              stdin=subprocess.DEVNULL))
+        if self.args.inproc_drives:
+            self._start_inproc_drives()
+        else:
+            for axis, pos in zip(AXIS_NAMES, self.start_mm_deg, strict=True):
+                self.children.append(subprocess.Popen(
+                    self._argv("drive", "--axis", axis, "--position", repr(pos)),
+                    stdin=subprocess.DEVNULL))
+        return self
+
+    def _start_inproc_drives(self) -> None:
+        from server.bus.zenoh_session import open_session
+        from server.drives import process as drive_process
+
+        self.drive_session = open_session("client", connect=[self.endpoint])
+        for axis, pos in zip(AXIS_NAMES, self.start_mm_deg, strict=True):
+            argv = ["--axis", axis, "--robot-id", ROBOT_ID, "--virtual-time",
+                    "--position", repr(pos), "--connect", self.endpoint]
+            if self.args.config:
+                argv += ["--config", self.args.config]
+            ns = drive_process.build_parser().parse_args(argv)
+            params = drive_process.load_params(axis, ns.config)
+            self.drives.append(drive_process.DriveProcess(ns, params, self.drive_session))
+
+    def __exit__(self, *exc: object) -> None:
+        for d in self.drives:
+            with contextlib.suppress(Exception):
+                d.stop.set()
+                d.close()
+        for child in self.children:
+            if child.poll() is None:
+                child.terminate()
+        deadline = time.monotonic() + 5.0
+        for child in self.children:
+            try:
+                child.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                child.kill()
+                child.wait()
+        for session in (self.drive_session, self.router):
+            if session is not None:
+                with contextlib.suppress(Exception):
+                    session.close()
+
+
+class Progress:
+    """A one-line progress bar on stderr from the state publications."""
+
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled
+        self.last = 0.0
+        self.text = ""
+        self.chamber_log: list[tuple[float, str | None]] = []
+        self._lock = threading.Lock()
+
+    def on_state(self, state: dict[str, Any]) -> None:
+        program = state.get("program") or {}
+        t = float(state.get("t", 0.0))
+        chamber = program.get("chamber")
+        with self._lock:
+            if not self.chamber_log or self.chamber_log[-1][1] != chamber:
+                self.chamber_log.append((t, chamber))
+        if not self.enabled or time.monotonic() - self.last < 0.2:
+            return
+        self.last = time.monotonic()
+        remaining = program.get("remaining_s") or program.get("remaining_time")
+        done = float(program.get("progress", 0.0) or 0.0)
+        if remaining is not None and t > 0:
+            done = t / (t + float(remaining))
+        bar = "#" * int(30 * min(max(done, 0.0), 1.0))
+        step = program.get("step", "?")
+        sys.stderr.write(f"\r[{bar:<30}] {100 * done:5.1f} %  t = {t:7.1f} s  step {step}"
+                         f"  {chamber or '':<8}")
+        sys.stderr.flush()
+
+    def finish(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\n")
+
+    def chamber_times(self, t_end: float) -> dict[str, float]:
+        """Time spent with each chamber active, from the state stream [s]."""
+        out: dict[str, float] = {}
+        log = [*self.chamber_log, (t_end, None)]
+        for (t0, name), (t1, _) in itertools.pairwise(log):
+            if name:
+                out[name] = out.get(name, 0.0) + max(0.0, t1 - t0)
+        return out
+
+
+def analyse_trace(csv_text: str, params: RobotParams) -> dict[str, Any]:
+    """Duration, max following error per axis and limit violations of a controller trace."""
+    rows = list(csv.reader(io.StringIO(csv_text)))
+    if len(rows) < 2:
+        return {"samples": 0, "duration_s": 0.0, "max_following_error": {},
+                "limit_violations": 0, "violations": []}
+    header, data = rows[0], np.array(rows[1:], dtype=float)
+    col = {name: i for i, name in enumerate(header)}
+    cmd_cols = [col[c] for c in header if "_cmd_" in c][:7]
+    cmd = data[:, cmd_cols]
+    scale = np.array([180.0 / np.pi if r else 1000.0 for r in ROTARY_AXES])
+    cmd_si = cmd / scale
+    violations = check_trajectory(cmd_si, DT, params)
+    ferr = {}
+    for axis in AXIS_NAMES:
+        name = next(c for c in header if c.startswith(f"{axis}_ferr_"))
+        ferr[name] = float(np.max(np.abs(data[:, col[name]])))
+    t = data[:, col["t_s"]]
+    return {"samples": int(data.shape[0]), "duration_s": float(t[-1] - t[0]),
+            "max_following_error": ferr, "limit_violations": len(violations),
+            "violations": [v.as_dict() for v in violations]}
+
+
+@contextlib.contextmanager
+def _scratch_dir() -> Iterator[Path]:
+    with tempfile.TemporaryDirectory(prefix="agebot-sim-") as d:
+        yield Path(d)
+
+
+def simulate(args: argparse.Namespace, check: CheckReport) -> dict[str, Any]:
+    """Run the checked recipe through the stack; returns the run report."""
+    from server.bus.config import load_robot_config
+
+    params, _ = load_robot_config(args.config)
+    from server.cli.recipe_cmd import parse_start
+
+    start = parse_start(args.start) or list(DEFAULT_START)
+    text = Path(args.recipe).read_text(encoding="utf-8")
+    endpoint = f"tcp/127.0.0.1:{args.port or free_port()}"
+    progress = Progress(not args.no_progress)
+    with _scratch_dir() as data_dir, Cell(args, endpoint, start, data_dir):
+        robot = _connect(endpoint)
+        try:
+            sub = robot.subscribe_state(progress.on_state)
+            robot.acquire("agebot-simulate")
+            robot.enable()
+            robot.call("trace/record", on=True)
+            uploaded = robot.upload_recipe(text)
+            name = str(uploaded.get("name") or check.recipe)
+            wall0 = time.monotonic()
+            result = robot.run_recipe(name, wait=True, timeout=args.timeout)
+            wall = time.monotonic() - wall0
+            robot.call("trace/record", on=False)
+            csv_text = robot.trace_csv()
+            sub.close()
+        finally:
+            robot.close()
+    progress.finish()
+    trace = analyse_trace(csv_text, params)
+    sim_time = float(result.get("cycle_time_s") or result.get("duration_s")
+                     or trace["duration_s"])
+    if args.trace:
+        Path(args.trace).write_text(csv_text, encoding="utf-8")
+    chambers = progress.chamber_times(sim_time) or dict(check.chambers)
+    return {
+        "recipe": check.recipe,
+        "outcome": result.get("outcome", "done"),
+        "cycle_time_s": sim_time,
+        "chambers": chambers,
+        "estimated_cycle_time_s": check.cycle_time_s,
+        "max_following_error": trace["max_following_error"],
+        "limit_violations": trace["limit_violations"],
+        "violations": trace["violations"],
+        "samples": trace["samples"],
+        "wall_time_s": wall,
+        "real_time_factor": sim_time / wall if wall > 0 else None,
+        "drives": "in-process" if args.inproc_drives else "7 processes",
+        "units": {"length": "mm", "angle": "deg", "time": "s"},
+    }
+
+
+def _connect(endpoint: str, timeout: float = 30.0) -> Any:
+    """A client once the controller answers ``api/state``."""
+    from server.client import Agebot, AgebotApiError
+
+    robot = Agebot(connect=endpoint, name="agebot-simulate", timeout=5.0)
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            state = robot.state()
+            if all(d.get("alive") for d in state.get("drives", [])) and state.get("drives"):
+                return robot
+        except AgebotApiError:
+            pass
+        if time.monotonic() > deadline:
+            robot.close()
+            raise RuntimeError(f"the cell on {endpoint} did not come up within {timeout:.0f} s")
+        time.sleep(0.2)
+
+
+def main(argv: list[str]) -> int:
+    """Entry point of ``agebot simulate``."""
+    try:
+        try:
+            args = build_parser().parse_args(argv)
+        except SystemExit as exc:  # --help
+            return int(exc.code or 0)
+        if not Path(args.recipe).is_file():
+            raise UsageError(f"agebot simulate: {args.recipe}: no such file")
+        check = run_check(args)
+    except UsageError as exc:
+        print(str(exc), file=sys.stderr)
+        return 2
+    if not check.ok:
+        print(check.text())
+        print("agebot simulate: the check refuses the recipe; nothing was run")
+        return 1
+    try:
+        report = simulate(args, check)
+    except Exception as exc:  # a failed run is reported, the cell is already cleaned up
+        print(f"agebot simulate: the run failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+    if args.report:
+        Path(args.report).write_text(json.dumps(report, indent=2, allow_nan=False) + "\n",
+                                     encoding="utf-8")
+    per = ", ".join(f"{k} {v:.1f} s" for k, v in report["chambers"].items())
+    rtf = report["real_time_factor"]
+    print(f"{args.recipe}: {report['outcome']}: cycle time {report['cycle_time_s']:.1f} s "
+          f"({per}); wall {report['wall_time_s']:.1f} s, real-time factor "
+          f"{rtf:.1f}; limit violations {report['limit_violations']}" if rtf else
+          f"{args.recipe}: {report['outcome']}")
+    ferr = ", ".join(f"{k.split('_ferr_')[0]} {v:.3g}" for k, v in
+                     report["max_following_error"].items())
+    print(f"  max following error (mm, deg): {ferr}")
+    ok = report["outcome"] == "done" and report["limit_violations"] == 0
+    return 0 if ok else 1

@@ -1,0 +1,868 @@
+"""The motion controller: 2 kHz interpolation, cell state machine, drive supervision.
+
+States (DESIGN section 4): ``disabled`` -> (enable) -> ``standby`` <-> ``moving`` ->
+``stopping`` -> ``standby``; any drive fault or lost drive -> ``error_stop``; an E-stop ->
+``estop`` (latched). Both of the last two need ``reset`` (-> ``disabled``), which only succeeds
+once every drive is alive and free of faults.
+
+Mapping to CiA 402: enable sends 0x06, 0x07, 0x0F in turn and waits for each state; disable
+sends 0x06 after a controlled stop; an E-stop or error stop runs the fastest in-limit stop of
+every axis that still answers, then sends 0x06 (category 1); reset sends a fault-reset edge
+(0x00 then 0x80) and clears injected faults.
+
+Clocks: real time paces frames of samples on the monotonic clock and stays
+:data:`LEAD_SAMPLES` ahead of the drives' play-out (which absorbs the OS's wake-up jitter);
+virtual time runs in lockstep with the drives (each frame is answered before the next is
+sent), as fast as the CPUs allow and deterministically.
+
+All commands from other threads run inside the loop thread (:meth:`Controller.call`), so the
+interpolator and the state are only ever touched by one thread.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+import traceback
+from collections.abc import Callable
+from concurrent.futures import Future
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any
+
+import numpy as np
+
+from agebot_core.frames import Cell, Frame
+from agebot_core.kinematics import (
+    PMObserver,
+    elbow_of,
+    forward_kinematics,
+    pm_forward_codes,
+    tcp_pose,
+)
+from agebot_core.kinematics._xp import SCALAR
+from agebot_core.kinematics.sm import sm_forward_xp
+from agebot_core.params import AXIS_NAMES, X_NAMES, RobotParams
+from agebot_core.planning import Interpolator, InterpStatus, MotionProgram, compile_program
+from agebot_core.units import joints_to_display, x_to_display
+from server.bus import codecs
+from server.controller.drive_link import DriveLink
+from server.controller.jog import Jog
+from server.controller.trace import TraceRecorder
+
+DT = 0.0005
+"""Interpolation cycle [s] (2 kHz)."""
+FRAME_SAMPLES_RT = 4
+"""Samples per frame in real time (a frame every 2 ms)."""
+FRAME_SAMPLES_VT = codecs.MAX_VIRTUAL_SAMPLES
+"""Samples per frame in virtual time (32 ms: one lockstep round trip costs ~1.5 ms)."""
+LEAD_SAMPLES = 16
+"""Real time: how far the controller computes ahead of its own clock [samples]."""
+ACTUAL_TIMEOUT_S = 0.1
+"""Real time: a drive whose actuals stop for this long is lost [s]."""
+VIRTUAL_TIMEOUT_S = 2.0
+"""Virtual time: a drive that does not answer a frame within this wall time is lost [s]."""
+ENABLE_TIMEOUT_S = 3.0
+"""Each step of the enable sequence must be reached within this time [s]."""
+STATE_PERIOD_S = 0.02
+"""State publication period [s] (50 Hz)."""
+STANDSTILL = 1e-9
+"""Commanded speed below which an axis counts as standing [m/s or rad/s]."""
+
+
+class CellState(StrEnum):
+    """Controller states of the public contract."""
+
+    DISABLED = "disabled"
+    STANDBY = "standby"
+    MOVING = "moving"
+    STOPPING = "stopping"
+    ERROR_STOP = "error_stop"
+    ESTOP = "estop"
+
+
+class ControllerError(ValueError):
+    """A command is refused; the message says why."""
+
+
+@dataclass
+class Alarm:
+    """An active alarm."""
+
+    code: str
+    text: str
+    t: float
+    axis: str | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"code": self.code, "text": self.text, "t": self.t, "axis": self.axis}
+
+
+@dataclass
+class Motion:
+    """A motion accepted by the controller (a move, a jog step or a recipe)."""
+
+    motion_id: str
+    kind: str
+    label: str
+    owner: str
+    done: threading.Event = field(default_factory=threading.Event)
+    outcome: str = "running"
+    """``running``, ``done``, ``stopped``, ``aborted`` or ``failed``."""
+    error: str | None = None
+    started: float = 0.0
+    ended: float = 0.0
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def result(self) -> dict[str, Any]:
+        return {"motion_id": self.motion_id, "motion_kind": self.kind, "outcome": self.outcome,
+                "error": self.error, "duration_s": max(0.0, self.ended - self.started)}
+
+
+class Controller:
+    """Owns the interpolator and the drives' enable state; see the module docstring."""
+
+    def __init__(self, params: RobotParams, cell: Cell, link: DriveLink, *,
+                 virtual_time: bool = False,
+                 on_event: Callable[[dict[str, Any]], None] | None = None,
+                 robot_id: str = "agebot1") -> None:
+        self.p = params
+        self.cell = cell
+        self.link = link
+        self.virtual_time = virtual_time
+        self.robot_id = robot_id
+        self._on_event = on_event or (lambda event: None)
+        self.state = CellState.DISABLED
+        self.interp = Interpolator(params, DT, position=params.home)
+        self.jog = Jog(params, DT)
+        self._stop_requested = False
+        self.observer = PMObserver(params, dt=DT)
+        self.override = 1.0
+        self.manual = False
+        self.alarms: list[Alarm] = []
+        self.motion: Motion | None = None
+        self.motions: dict[str, Motion] = {}
+        self._motion_counter = 0
+        self.sample = 0
+        """Index of the next sample to compute (its time is ``sample * DT``)."""
+        self.cmd = np.zeros(7)
+        self.cmd_vel = np.zeros(7)
+        self.cmd_acc = np.zeros(7)
+        self.x_cmd = np.zeros(7)
+        self.act = np.zeros(7)
+        self.act_vel = np.zeros(7)
+        self.x_act = np.zeros(7)
+        self.elbow = 1
+        self.deadline_misses = 0
+        self.frames = 0
+        self.trace: TraceRecorder | None = None
+        self.last_trace: TraceRecorder | None = None
+        self.program_info: dict[str, Any] = {"kind": "idle"}
+        self.path_mm: list[list[float]] = []
+        self._commands: queue.Queue[tuple[Callable[[], Any], Future[Any]]] = queue.Queue()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._enable_step: tuple[int, codecs.DriveState, float, Future[Any]] | None = None
+        self._after_stop: CellState | None = None
+        self._seq = 0
+        self._snapshot_lock = threading.Lock()
+        self._snapshot: dict[str, Any] = {}
+        self._wake_lateness: list[float] = []
+        self._initialised = False
+        self._snapshot_wall = 0.0
+        self._observer_seeded = False
+        self._stream_start = 0.0
+        self._t0_ns = 0
+        self._segment = -1
+        self.outputs: dict[str, str] = {}
+        """Cell outputs set by recipes (``spray``, ``air``, ...): ``on``/``off``."""
+        self.scheduling = "normal"
+        """How the loop thread is scheduled (SCHED_RR where allowed)."""
+
+    # -- thread plumbing --------------------------------------------------------------------
+    def start(self) -> None:
+        """Start the loop thread."""
+        self._thread = threading.Thread(target=self._run, name="agebot-controller", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        """Stop the loop thread (the drives see the watchdog and stop on their own)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+
+    def call(self, fn: Callable[[], Any], timeout: float = 5.0) -> Any:
+        """Run ``fn`` inside the loop thread between two frames and return its result."""
+        future: Future[Any] = Future()
+        self._commands.put((fn, future))
+        return future.result(timeout=timeout)
+
+    def call_async(self, fn: Callable[[], Future[Any]], timeout: float) -> Any:
+        """Run ``fn`` in the loop; it returns a future that completes later."""
+        inner: Future[Future[Any]] = Future()
+        self._commands.put((fn, inner))
+        return inner.result(timeout=5.0).result(timeout=timeout)
+
+    def _drain_commands(self) -> None:
+        while True:
+            try:
+                fn, future = self._commands.get_nowait()
+            except queue.Empty:
+                return
+            if future.set_running_or_notify_cancel():
+                try:
+                    result = fn()
+                except Exception as exc:  # the caller gets the error, the loop goes on
+                    future.set_exception(exc)
+                else:
+                    self._snapshot_wall = 0.0
+                    self._maybe_snapshot()
+                    future.set_result(result)
+
+    def latest_state(self) -> dict[str, Any]:
+        """The last state snapshot (display units), refreshed every :data:`STATE_PERIOD_S`."""
+        with self._snapshot_lock:
+            return dict(self._snapshot)
+
+    def current_joints(self) -> np.ndarray:
+        """The commanded joints [m, rad] (thread-safe copy)."""
+        return self.cmd.copy()
+
+    def _maybe_snapshot(self) -> None:
+        now = time.monotonic()
+        if now - self._snapshot_wall >= STATE_PERIOD_S:
+            self._snapshot_wall = now
+            payload = self.state_payload()
+            with self._snapshot_lock:
+                self._snapshot = payload
+
+    # -- events and alarms ------------------------------------------------------------------
+    @property
+    def now(self) -> float:
+        """Controller time [s]: sample clock."""
+        return self.sample * DT
+
+    def emit(self, kind: str, **fields: Any) -> None:
+        """Publish an event (thread-safe)."""
+        self._on_event({"schema": "agebot.event/1", "t": self.now, "kind": kind, **fields})
+
+    def _set_state(self, state: CellState) -> None:
+        if state != self.state:
+            old = self.state
+            self.state = state
+            self.emit("state", state=state.value, previous=old.value)
+            self._snapshot_wall = 0.0
+            self._maybe_snapshot()
+
+    def raise_alarm(self, code: str, text: str, axis: str | None = None) -> None:
+        """Add an alarm (once per code and axis) and publish it."""
+        if any(a.code == code and a.axis == axis for a in self.alarms):
+            return
+        alarm = Alarm(code, text, self.now, axis)
+        self.alarms.append(alarm)
+        self.emit("alarm", **alarm.as_dict())
+
+    # -- the loop ---------------------------------------------------------------------------
+    def _initial_sync(self) -> None:
+        """Take the commanded position from the drives' actuals once they answer."""
+        if self.link.wait_until(lambda links: all(lk.actual is not None for lk in links), 2.0):
+            self.cmd = np.array([lk.actual.position for lk in self.link.links])  # type: ignore[union-attr]
+        else:
+            self.cmd = np.array(self.p.home)
+        self._sync_interp(self.cmd)
+        self._initialised = True
+
+    def _sync_interp(self, position: np.ndarray, velocity: np.ndarray | None = None,
+                     acceleration: np.ndarray | None = None) -> None:
+        """Hand the commanded state to the interpolator (after a Cartesian jog, at enable)."""
+        self.interp.q = np.array(position, dtype=float)
+        self.interp.qd = np.zeros(7) if velocity is None else np.array(velocity, dtype=float)
+        self.interp.qdd = np.zeros(7) if acceleration is None else np.array(acceleration,
+                                                                              dtype=float)
+        self.interp.x = forward_kinematics(self.interp.q, self.p)
+
+    def _run(self) -> None:
+        self._initial_sync()
+        while not self._stop.is_set():
+            try:
+                if self.virtual_time:
+                    self._run_virtual()
+                else:
+                    self._run_real()
+            except Exception as exc:  # never leave the drives without setpoints silently
+                traceback.print_exc()
+                self.raise_alarm("controller_error", f"controller internal error: "
+                                 f"{type(exc).__name__}: {exc}")
+                try:
+                    self._error_stop()
+                except Exception:
+                    traceback.print_exc()
+
+    def _run_real(self) -> None:
+        period = FRAME_SAMPLES_RT * DT
+        t0 = time.monotonic()
+        self._stream_start = t0
+        # sample k is due at t0 + k DT on the monotonic clock that the drives share
+        self._t0_ns = int(t0 * 1e9) - self.sample * codecs.SAMPLE_PERIOD_NS
+        next_wake = t0
+        while not self._stop.is_set():
+            self._drain_commands()
+            now = time.monotonic()
+            due = int((now - t0) / DT) + LEAD_SAMPLES
+            while self.sample < due:
+                n = min(codecs.MAX_SAMPLES, due - self.sample)
+                self._frame(n)
+            self._supervise_real(now)
+            self._maybe_snapshot()
+            next_wake += period
+            delay = next_wake - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+                late = max(0.0, time.monotonic() - next_wake)
+                self._wake_lateness.append(late)
+
+            else:
+                self._wake_lateness.append(-delay)
+
+                if -delay > 0.1:  # hopelessly behind (suspended): resynchronise the clock
+                    next_wake = time.monotonic()
+            if len(self._wake_lateness) > 20000:
+                del self._wake_lateness[:10000]
+
+    def _run_virtual(self) -> None:
+        while not self._stop.is_set():
+            self._drain_commands()
+            seq = self._frame(FRAME_SAMPLES_VT)
+            if not self.link.wait_frame(seq, VIRTUAL_TIMEOUT_S):
+                missing = [lk.axis for lk in self.link.links
+                           if lk.actual is None or lk.actual.seq != seq]
+                for axis in missing:
+                    self.link.links[self.link.index[axis]].alive = False
+                self._drive_lost(missing, "did not answer a frame in virtual time")
+            self._supervise_actuals()
+            self._maybe_snapshot()
+
+    def _frame(self, n: int) -> int:
+        """Compute and send ``n`` samples; returns the frame's seq."""
+        samples = np.empty((n, 7, 3))
+        for k in range(n):
+            self._cycle()
+            samples[k, :, 0] = self.cmd
+            samples[k, :, 1] = self.cmd_vel
+            samples[k, :, 2] = self.cmd_acc
+            self.sample += 1
+        self._seq = (self._seq + 1) & 0xFFFFFFFF
+        first = self.sample - n
+        if self.virtual_time:
+            self.link.send_frame(self._seq, first, first * codecs.SAMPLE_PERIOD_NS, samples)
+        else:
+            self.link.send_frame(self._seq, first,
+                                 self._t0_ns + first * codecs.SAMPLE_PERIOD_NS, samples,
+                                 codecs.SETPOINT_MONOTONIC)
+        self.frames += 1
+        return self._seq
+
+    def _cycle(self) -> None:
+        """One 0.5 ms interpolation cycle."""
+        if self._enable_step is not None:
+            self._advance_enable()
+        if self.jog.active:
+            self.jog.step(self.now)
+            self.cmd = self.jog.position
+            self.cmd_vel, self.cmd_acc = self.jog.velocity, self.jog.acceleration
+            if not self.jog.active:
+                self._sync_interp(self.cmd, self.cmd_vel, self.cmd_acc)
+                if np.any(np.abs(self.cmd_vel) > STANDSTILL):
+                    self.interp.jog(np.zeros(7))  # ended at a border: bring the axes to rest
+                else:
+                    self._interp_finished()
+        elif self.interp.busy:
+            sp = self.interp.step()
+            self.cmd = np.array(sp.position)
+            self.cmd_vel = np.array(sp.velocity)
+            self.cmd_acc = np.array(sp.acceleration)
+            self._segment = sp.segment
+            for fired in self.interp.pop_events():
+                self._io_event(fired.event.name, fired.event.value, fired.segment)
+            if self.motion is not None and self.motion.kind == "recipe":
+                chamber = self._recipe_item(self.motion)[1]
+                if chamber:
+                    times = self.motion.meta.setdefault("chamber_times", {})
+                    times[chamber] = times.get(chamber, 0.0) + DT
+            if not self.interp.busy:
+                self._interp_finished()
+        else:
+            self.cmd_vel = np.zeros(7)
+            self.cmd_acc = np.zeros(7)
+        if self.trace is not None:
+            self._trace_row()
+
+    def _io_event(self, name: str, value: Any, segment: int) -> None:
+        """An I/O marker passed: ``io`` markers carry ``"spray=on air=off"`` style outputs."""
+        if name == "io" and isinstance(value, str):
+            for pair in value.split():
+                key, _, state = pair.partition("=")
+                self.outputs[key] = state
+        self.emit("io", name=name, value=value, segment=segment, outputs=dict(self.outputs))
+
+    def _recipe_item(self, motion: Motion) -> tuple[str, str | None, int]:
+        """(path, chamber, item index) of the recipe step being executed."""
+        items = motion.meta.get("items") or []
+        k = motion.meta.get("first_item", 0) + max(self._segment, 0)
+        if 0 <= k < len(items):
+            return items[k][0], items[k][1], k
+        return "", None, k
+
+    def _trace_row(self) -> None:
+        assert self.trace is not None
+        x_cmd = self._x_of(self.cmd)
+        ferr = np.array([lk.actual.following_error if lk.actual else 0.0
+                         for lk in self.link.links])
+        states = np.array([int(lk.actual.state) if lk.actual else -1 for lk in self.link.links])
+        self.trace.add(self.now, self.cmd, self.act, x_cmd, self.x_act, ferr, states)
+
+    def _x_of(self, theta: np.ndarray) -> np.ndarray:
+        x, y, z, phi = sm_forward_xp(theta[0], theta[1], theta[2], theta[3], self.p, SCALAR)
+        try:
+            wrist = forward_kinematics(theta, self.p, x0=self.x_cmd[4:])[4:]
+        except ValueError:
+            wrist = self.x_cmd[4:]
+        return np.array([x, y, z, phi, *wrist])
+
+    # -- supervision ------------------------------------------------------------------------
+    def _supervise_real(self, now: float) -> None:
+        since = max(self._stream_start, 0.0)
+        stale = [lk.axis for lk in self.link.links if lk.actual is not None and (
+            not lk.alive or now - max(lk.received, since) > ACTUAL_TIMEOUT_S)]
+        if stale:
+            self._drive_lost(stale, f"no actual for more than {ACTUAL_TIMEOUT_S * 1e3:.0f} ms")
+        self._supervise_actuals()
+
+    def _supervise_actuals(self) -> None:
+        links = self.link.links
+        positions = []
+        velocities = []
+        for lk in links:
+            a = lk.actual
+            positions.append(a.position if a else 0.0)
+            velocities.append(a.velocity if a else 0.0)
+        self.act = np.array(positions)
+        self.act_vel = np.array(velocities)
+        self.deadline_misses = sum(lk.actual.underruns for lk in links if lk.actual)
+        wrist = self._observe_wrist()
+        x, y, z, phi = sm_forward_xp(self.act[0], self.act[1], self.act[2], self.act[3], self.p,
+                                     SCALAR)
+        self.x_act = np.array([x, y, z, phi, *wrist])
+        self.x_cmd = self._x_of(self.cmd)
+        for lk in links:
+            a = lk.actual
+            if a is None:
+                continue
+            if a.state in (codecs.DriveState.FAULT, codecs.DriveState.FAULT_REACTION_ACTIVE) \
+                    or a.fault != codecs.FaultCode.NONE:
+                self.raise_alarm(f"drive_fault_{a.fault.name.lower()}",
+                                 f"drive {lk.axis}: {a.fault.text} (0x{int(a.fault):04X})",
+                                 lk.axis)
+                self._error_stop()
+            elif self.state in (CellState.STANDBY, CellState.MOVING, CellState.STOPPING) \
+                    and a.state != codecs.DriveState.OPERATION_ENABLED \
+                    and self._enable_step is None:
+                self.raise_alarm("drive_disabled",
+                                 f"drive {lk.axis} left Operation enabled ({a.state.label})",
+                                 lk.axis)
+                self._error_stop()
+
+    def _observe_wrist(self) -> tuple[float, float, float]:
+        """PMObserver on the measured l1..l3 (re-seeded by Newton when it has no good pose)."""
+        l_m = (float(self.act[4]), float(self.act[5]), float(self.act[6]))
+        if not all(self.link.links[i].actual is not None for i in (4, 5, 6)):
+            return self.observer.x_p
+        if not self._observer_seeded or self.observer.status:
+            result = pm_forward_codes(np.array(l_m), self.p, x0=self.x_cmd[4:])
+            if int(result.status):
+                return self.observer.x_p
+            a, b, g = (float(v) for v in result.x_p)
+            self.observer.reset((a, b, g))
+            self._observer_seeded = True
+        return self.observer.update(l_m, (float(self.act_vel[4]), float(self.act_vel[5]),
+                                          float(self.act_vel[6])))
+
+    def _drive_lost(self, axes: list[str], why: str) -> None:
+        for axis in axes:
+            self.raise_alarm("drive_lost", f"drive {axis} lost: {why}", axis)
+        if self.state != CellState.DISABLED or self._enable_step is not None:
+            self._error_stop()
+
+    def _error_stop(self) -> None:
+        if self.state in (CellState.ERROR_STOP,):
+            return
+        was_estop = self.state == CellState.ESTOP
+        self._fast_stop()
+        if not was_estop:
+            self._set_state(CellState.ERROR_STOP)
+        self._fail_enable("error stop")
+
+    def _fast_stop(self) -> None:
+        """The fastest in-limit stop of every axis (category 1)."""
+        if self.jog.active:
+            self.jog.active = False
+            self._sync_interp(self.cmd, self.cmd_vel, self.cmd_acc)
+        self.interp.estop()
+        self._after_stop = None
+        if self.motion is not None:
+            self._motion_finished("stopped", "stopped by an error stop or E-stop")
+
+    # -- enable sequence --------------------------------------------------------------------
+    def _begin_enable(self) -> Future[Any]:
+        future: Future[Any] = Future()
+        if self.state != CellState.DISABLED:
+            future.set_exception(ControllerError(f"enable refused: the cell is {self.state.value}"
+                                                 + (" (reset first)" if self.state in
+                                                    (CellState.ERROR_STOP, CellState.ESTOP)
+                                                    else "")))
+            return future
+        missing = [lk.axis for lk in self.link.links if lk.actual is None or not lk.alive]
+        if missing:
+            future.set_exception(ControllerError(f"enable refused: drive(s) {' '.join(missing)} "
+                                                 "not connected"))
+            return future
+        self.cmd = self.act.copy()
+        self._sync_interp(self.cmd)
+        self.elbow = elbow_of(self.cmd)
+        self.link.send_control(codecs.CW_SHUTDOWN)
+        self._enable_step = (0, codecs.DriveState.READY_TO_SWITCH_ON,
+                             self.now + ENABLE_TIMEOUT_S, future)
+        return future
+
+    def _advance_enable(self) -> None:
+        assert self._enable_step is not None
+        step, wanted, deadline, future = self._enable_step
+        states = [lk.actual.state if lk.actual else None for lk in self.link.links]
+        if all(s == wanted for s in states):
+            if step == 0:
+                self.link.send_control(codecs.CW_SWITCH_ON)
+                self._enable_step = (1, codecs.DriveState.SWITCHED_ON, self.now + ENABLE_TIMEOUT_S,
+                                     future)
+            elif step == 1:
+                self.cmd = self.act.copy()
+                self._sync_interp(self.cmd)
+                self.link.send_control(codecs.CW_ENABLE_OPERATION)
+                self._enable_step = (2, codecs.DriveState.OPERATION_ENABLED,
+                                     self.now + ENABLE_TIMEOUT_S, future)
+            else:
+                self._enable_step = None
+                self._set_state(CellState.STANDBY)
+                future.set_result({"state": self.state.value})
+        elif self.now > deadline:
+            bad = [f"{lk.axis} is {s.label if s is not None else 'silent'}"
+                   for lk, s in zip(self.link.links, states, strict=True) if s != wanted]
+            self._enable_step = None
+            self.link.send_control(codecs.CW_SHUTDOWN)
+            future.set_exception(ControllerError(f"enable failed: waiting for {wanted.label}: "
+                                                 + ", ".join(bad)))
+
+    def _fail_enable(self, why: str) -> None:
+        if self._enable_step is not None:
+            future = self._enable_step[3]
+            self._enable_step = None
+            if not future.done():
+                future.set_exception(ControllerError(f"enable aborted: {why}"))
+
+    # -- motion bookkeeping -----------------------------------------------------------------
+    def _new_motion(self, kind: str, label: str, owner: str, **meta: Any) -> Motion:
+        self._motion_counter += 1
+        motion = Motion(f"m{self._motion_counter}", kind, label, owner, started=self.now,
+                        meta=meta)
+        self.motions[motion.motion_id] = motion
+        if len(self.motions) > 200:
+            for key in list(self.motions)[:100]:
+                if self.motions[key].done.is_set():
+                    del self.motions[key]
+        self.motion = motion
+        self.emit("motion_started", motion_id=motion.motion_id, motion_kind=kind, label=label,
+                  owner=owner)
+        return motion
+
+    def _motion_finished(self, outcome: str, error: str | None = None) -> None:
+        motion = self.motion
+        if motion is None:
+            return
+        self.motion = None
+        motion.outcome = outcome
+        motion.error = error
+        motion.ended = self.now
+        self.program_info = {"kind": "idle"}
+        self.emit("motion_done" if outcome == "done" else "motion_ended",
+                  **motion.result())
+        motion.done.set()
+        if self.state in (CellState.MOVING, CellState.STOPPING):
+            self._set_state(CellState.STANDBY)
+
+    def _interp_finished(self) -> None:
+        """The interpolator (or a Cartesian jog) came to rest: close the motion."""
+        after = self._after_stop
+        self._after_stop = None
+        stopped = self._stop_requested
+        self._stop_requested = False
+        status = self.interp.status
+        if self.state in (CellState.ESTOP, CellState.ERROR_STOP):
+            self.link.send_control(codecs.CW_SHUTDOWN)
+            if self.motion is not None:
+                self._motion_finished("stopped", "E-stop or error stop")
+            return
+        if status == InterpStatus.ERROR:
+            self.raise_alarm("motion_failed", f"motion failed: {self.interp.error}")
+            self._motion_finished("failed", self.interp.error)
+        elif self.motion is not None:
+            message = self.jog.message if self.motion.kind == "jog" else None
+            if self.motion.outcome == "aborting":
+                self._motion_finished("aborted", "aborted by the operator")
+            elif stopped or message:
+                self._motion_finished("stopped", message or "stopped before the end")
+            else:
+                self._motion_finished("done")
+        if self.state in (CellState.MOVING, CellState.STOPPING):
+            self._set_state(CellState.STANDBY)
+        if after == CellState.DISABLED:
+            self.link.send_control(codecs.CW_SHUTDOWN)
+            self._set_state(CellState.DISABLED)
+
+    # -- commands (run in the loop thread) --------------------------------------------------
+    def _require_motion_ok(self, action: str) -> None:
+        if self.state == CellState.ESTOP:
+            raise ControllerError(f"{action} refused: E-stop is latched (reset first)")
+        if self.state == CellState.ERROR_STOP:
+            raise ControllerError(f"{action} refused: error stop (reset first): "
+                                  + "; ".join(a.text for a in self.alarms[-3:]))
+        if self.state == CellState.DISABLED:
+            raise ControllerError(f"{action} refused: the drives are disabled (enable first)")
+        if self.state == CellState.STOPPING:
+            raise ControllerError(f"{action} refused: the robot is stopping")
+
+    def cmd_enable(self) -> Future[Any]:
+        return self._begin_enable()
+
+    def cmd_disable(self) -> dict[str, Any]:
+        if self.state in (CellState.ESTOP, CellState.ERROR_STOP, CellState.DISABLED):
+            self.link.send_control(codecs.CW_SHUTDOWN)
+            return {"state": self.state.value}
+        if self.state == CellState.STANDBY and not self._busy():
+            self.link.send_control(codecs.CW_SHUTDOWN)
+            self._set_state(CellState.DISABLED)
+        else:
+            self._controlled_stop()
+            self._after_stop = CellState.DISABLED
+        return {"state": self.state.value}
+
+    def _busy(self) -> bool:
+        return self.jog.active or self.interp.busy
+
+    def _controlled_stop(self) -> None:
+        if self.jog.active:
+            self.jog.halt()
+            self._stop_requested = True
+            return
+        if self.interp.busy:
+            self._stop_requested = True
+            self.interp.stop()
+            if self.state == CellState.MOVING:
+                self._set_state(CellState.STOPPING)
+
+    def cmd_stop(self) -> dict[str, Any]:
+        self._controlled_stop()
+        return {"state": self.state.value}
+
+    def cmd_estop(self, source: str) -> dict[str, Any]:
+        if self.state != CellState.ESTOP:
+            self.raise_alarm("estop", f"E-stop pressed by {source}")
+            self._fail_enable("E-stop")
+            self._fast_stop()
+            self._set_state(CellState.ESTOP)
+            if not self.interp.busy:
+                self.link.send_control(codecs.CW_SHUTDOWN)
+        return {"state": self.state.value}
+
+    def cmd_reset(self) -> dict[str, Any]:
+        if self.state in (CellState.MOVING, CellState.STOPPING) or self._busy():
+            raise ControllerError("reset refused: the robot is still moving")
+        dead = [lk.axis for lk in self.link.links if not lk.alive or lk.actual is None]
+        if dead:
+            raise ControllerError(f"reset refused: drive(s) {' '.join(dead)} not connected "
+                                  "(restart them first)")
+        self.link.send_control(codecs.CW_DISABLE_VOLTAGE, clear=True)
+        self.link.send_control(codecs.CW_FAULT_RESET)
+        self.link.send_control(codecs.CW_SHUTDOWN)
+        self.alarms.clear()
+        self.interp.reset()
+        self._set_state(CellState.DISABLED)
+        self.emit("reset")
+        return {"state": self.state.value}
+
+    def cmd_override(self, fraction: float) -> dict[str, Any]:
+        self.override = fraction
+        self.interp.set_override(fraction)
+        return {"override": fraction}
+
+    def cmd_jog(self, frame: str, axis: int, velocity: float, pcs: Frame | None,
+                owner: str) -> dict[str, Any]:
+        self._require_motion_ok("jog")
+        if self.motion is not None and self.motion.kind != "jog":
+            raise ControllerError(f"jog refused: motion {self.motion.motion_id} "
+                                  f"({self.motion.label}) is running")
+        if velocity == 0.0:
+            return self.cmd_jog_stop()
+        if self.motion is None:
+            self._new_motion("jog", f"jog {frame} {self._coordinate_name(frame, axis)}", owner)
+            self._set_state(CellState.MOVING)
+        if self.jog.active and (frame, axis, pcs) != (self.jog.frame, self.jog.axis, self.jog.pcs):
+            raise ControllerError(f"jog refused: a jog of {self.jog.frame} "
+                                  f"{self._coordinate_name(self.jog.frame, self.jog.axis)} "
+                                  "is still running (release it first)")
+        self.jog.start(frame, axis, velocity, self.now, self.cmd, self.elbow, pcs,
+                       self.p.manual_tcp_velocity * self.override)
+        return {"jogging": True, "motion_id": self.motion.motion_id if self.motion else None}
+
+    @staticmethod
+    def _coordinate_name(frame: str, axis: int) -> str:
+        return (AXIS_NAMES if frame == "ACS" else X_NAMES)[axis]
+
+    def cmd_jog_stop(self) -> dict[str, Any]:
+        if self.jog.active:
+            self.jog.halt()
+        return {"jogging": self._busy() and self.motion is not None and self.motion.kind == "jog"}
+
+    def compile(self, program: MotionProgram, params: RobotParams | None = None
+                ) -> tuple[Any, np.ndarray, np.ndarray]:
+        """Plan ``program`` from the commanded position (call outside the loop thread).
+
+        ``params`` replaces the robot parameters for planning (a recipe's tool).
+
+        Returns:
+            ``(blocks, end, start)`` for :meth:`cmd_execute`.
+
+        Raises:
+            ControllerError: while the robot moves; PlanningError for a refused program.
+        """
+        if self._busy():
+            raise ControllerError("move refused: the robot is moving (stop it first)")
+        start = self.cmd.copy()
+        blocks, end = compile_program(program, start, params or self.p)
+        return blocks, end, start
+
+    def cmd_execute(self, compiled: tuple[Any, np.ndarray, np.ndarray], kind: str, label: str,
+                    owner: str, **meta: Any) -> Motion:
+        """Start a compiled program (see :meth:`compile`)."""
+        self._require_motion_ok(kind)
+        if self.motion is not None or self._busy():
+            busy = self.motion.label if self.motion else "a jog"
+            raise ControllerError(f"{kind} refused: {busy} is still running (stop it first)")
+        blocks, end, start = compiled
+        self._sync_interp(self.cmd)
+        self.interp.load_compiled(blocks, end, start)
+        motion = self._new_motion(kind, label, owner, **meta)
+        self._set_state(CellState.MOVING)
+        return motion
+
+    def cmd_pause(self) -> dict[str, Any]:
+        if self.motion is None:
+            raise ControllerError("pause refused: nothing is running")
+        self.interp.pause()
+        return {"paused": True}
+
+    def cmd_resume(self) -> dict[str, Any]:
+        if self.state != CellState.MOVING:
+            self._require_motion_ok("resume")
+        self.interp.resume()
+        return {"paused": False}
+
+    def cmd_abort(self) -> dict[str, Any]:
+        if self.motion is None:
+            raise ControllerError("abort refused: nothing is running")
+        self._controlled_stop()
+        self.motion.outcome = "aborting"
+        return {"aborting": True}
+
+    def cmd_inject(self, axis: int, injection: codecs.Injection, value: float = 0.0
+                   ) -> dict[str, Any]:
+        self.link.send_control(None, axes=[axis], injection=injection, value=value)
+        return {"axis": AXIS_NAMES[axis], "fault": injection.name.lower()}
+
+    def cmd_record(self, on: bool) -> dict[str, Any]:
+        if on:
+            self.trace = TraceRecorder()
+        elif self.trace is not None:
+            self.last_trace, self.trace = self.trace, None
+        return {"recording": self.trace is not None}
+
+    # -- state snapshot ---------------------------------------------------------------------
+    def state_payload(self) -> dict[str, Any]:
+        """The state publication (display units), computed in the loop thread."""
+        x_act = x_to_display(self.x_act)
+        pose = tcp_pose(self.x_act, self.p)
+        from scipy.spatial.transform import Rotation
+
+        rot = Rotation.from_matrix(pose[:3, :3]).as_euler("XYZ", degrees=True)
+        drives = []
+        for i, lk in enumerate(self.link.links):
+            a = lk.actual
+            scale = float(joints_to_display(np.eye(7)[i])[i])
+            drives.append({
+                "axis": lk.axis,
+                "alive": bool(lk.alive),
+                "state": a.state.label if a else "no actual",
+                "statusword": a.statusword if a else 0,
+                "fault": None if a is None or a.fault == codecs.FaultCode.NONE else a.fault.text,
+                "fault_code": int(a.fault) if a else 0,
+                "position": a.position * scale if a else None,
+                "velocity": a.velocity * scale if a else None,
+                "current": a.current if a else None,
+                "following_error": a.following_error * scale if a else None,
+                "underruns": a.underruns if a else 0,
+            })
+        program = dict(self.program_info)
+        if self.motion is not None:
+            program["kind"] = program.get("kind") if program.get("kind") != "idle" \
+                else self.motion.kind
+            program["motion_id"] = self.motion.motion_id
+            program["label"] = self.motion.label
+        if self.interp.busy:
+            progress = self.interp.progress
+            program.update({"segment": progress.segment, "fraction": progress.fraction,
+                            "remaining_s": progress.remaining_time})
+        program["paused"] = self.interp.status == InterpStatus.PAUSED
+        if self.motion is not None and self.motion.kind == "recipe":
+            path, chamber, k = self._recipe_item(self.motion)
+            steps = len(self.motion.meta.get("items") or []) or 1
+            fraction = float(program.get("fraction", 0.0))
+            program.update({"recipe": self.motion.meta.get("recipe"), "step": k,
+                            "steps": steps, "step_path": path, "chamber": chamber,
+                            "progress": min(1.0, (k + fraction) / steps),
+                            "run": self.motion.meta.get("run"),
+                            "chamber_times": dict(self.motion.meta.get("chamber_times", {}))})
+        program["spray"] = self.outputs.get("spray") == "on"
+        program["outputs"] = dict(self.outputs)
+        return {
+            "schema": "agebot.state/1",
+            "t": self.now,
+            "robot_id": self.robot_id,
+            "mode": "manual" if self.manual else "auto",
+            "state": self.state.value,
+            "units": {"length": "mm", "angle": "deg", "time": "s", "current": "A"},
+            "joints": joints_to_display(self.act).tolist(),
+            "joints_cmd": joints_to_display(self.cmd).tolist(),
+            "joint_velocities": joints_to_display(self.act_vel).tolist(),
+            "X": x_act.tolist(),
+            "X_cmd": x_to_display(self.x_cmd).tolist(),
+            "tcp": {"position": (pose[:3, 3] * 1000).tolist(), "rotation_xyz": rot.tolist()},
+            "elbow": self.elbow,
+            "override": self.override * 100.0,
+            "estop": self.state == CellState.ESTOP,
+            "enabled": self.state in (CellState.STANDBY, CellState.MOVING, CellState.STOPPING),
+            "program": program,
+            "drives": drives,
+            "alarms": [a.as_dict() for a in self.alarms],
+            "deadline_misses": self.deadline_misses,
+            "virtual_time": self.virtual_time,
+        }
+

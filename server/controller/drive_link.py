@@ -1,0 +1,130 @@
+"""The controller's side of the drive bus: setpoint frames out, actuals and liveliness in."""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import zenoh
+
+from agebot_core.params import AXIS_NAMES
+from server.bus import codecs, keys
+
+
+@dataclass
+class AxisLink:
+    """What the controller knows of one drive."""
+
+    axis: str
+    actual: codecs.DriveActual | None = None
+    received: float = 0.0
+    """Monotonic time the last actual arrived [s] (0: never)."""
+    alive: bool = False
+    """Liveliness token present."""
+    decode_errors: int = 0
+
+
+class DriveLink:
+    """Publishers and subscribers of the seven drives of one robot."""
+
+    def __init__(self, session: zenoh.Session, robot_id: str,
+                 axes: tuple[str, ...] = AXIS_NAMES) -> None:
+        self.axes = axes
+        self.index = {axis: i for i, axis in enumerate(axes)}
+        self.links = [AxisLink(axis) for axis in axes]
+        self._cond = threading.Condition()
+        self._setpoint = [session.declare_publisher(keys.drive_setpoint_key(robot_id, a),
+                                                    express=True) for a in axes]
+        self._control = [session.declare_publisher(keys.drive_control_key(robot_id, a),
+                                                   express=True) for a in axes]
+        self._control_seq = 0
+        self._subscribers = [
+            session.declare_subscriber(keys.drives_actual_wildcard(robot_id), self._on_actual),
+            session.liveliness().declare_subscriber(keys.drives_alive_wildcard(robot_id),
+                                                    self._on_alive, history=True),
+        ]
+
+    def close(self) -> None:
+        """Undeclare everything."""
+        for sub in self._subscribers:
+            sub.undeclare()
+        for pub in self._setpoint + self._control:
+            pub.undeclare()
+
+    def _axis_of(self, key: str) -> int | None:
+        try:
+            _, axis, _ = keys.parse_drive_key(key)
+        except ValueError:
+            return None
+        return self.index.get(axis)
+
+    def _on_actual(self, sample: zenoh.Sample) -> None:
+        i = self._axis_of(str(sample.key_expr))
+        if i is None:
+            return
+        link = self.links[i]
+        try:
+            actual = codecs.decode_actual(sample.payload.to_bytes())
+        except codecs.CodecError:
+            link.decode_errors += 1
+            return
+        with self._cond:
+            link.actual = actual
+            link.received = time.monotonic()
+            link.alive = True
+            self._cond.notify_all()
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        i = self._axis_of(str(sample.key_expr))
+        if i is None:
+            return
+        with self._cond:
+            self.links[i].alive = sample.kind == zenoh.SampleKind.PUT
+            self._cond.notify_all()
+
+    def send_frame(self, seq: int, first_sample: int, t_ns: int, samples: np.ndarray,
+                   flags: int = 0) -> None:
+        """Send one frame to every drive; ``samples`` has shape (n, 7, 3) [SI].
+
+        ``t_ns`` is the due time of the first sample: monotonic [ns] with
+        ``codecs.SETPOINT_MONOTONIC`` in ``flags`` (real time), else virtual.
+        """
+        for i, pub in enumerate(self._setpoint):
+            pub.put(codecs.encode_setpoint(seq, first_sample, t_ns, samples[:, i, :],
+                                           flags=flags))
+
+    def send_control(self, controlword: int | None = None, axes: list[int] | None = None,
+                     injection: codecs.Injection = codecs.Injection.NONE, value: float = 0.0,
+                     clear: bool = False) -> int:
+        """Send a control message to ``axes`` (all by default); returns its seq."""
+        self._control_seq += 1
+        msg = codecs.encode_control(codecs.ControlMessage(self._control_seq, controlword,
+                                                          injection, value, clear))
+        for i in range(len(self.axes)) if axes is None else axes:
+            self._control[i].put(msg)
+        return self._control_seq
+
+    def wait_frame(self, seq: int, timeout: float) -> bool:
+        """Wait until every drive has answered setpoint frame ``seq`` (virtual time)."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                if all(lk.actual is not None and lk.actual.seq == seq
+                       and lk.actual.reason == codecs.ActualReason.FRAME for lk in self.links):
+                    return True
+                remaining = deadline - time.monotonic()
+                if remaining <= 0 or not self._cond.wait(remaining):
+                    return False
+
+    def wait_until(self, predicate: object, timeout: float) -> bool:
+        """Wait until ``predicate(links)`` is true (re-checked on every actual)."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while not predicate(self.links):  # type: ignore[operator]
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return False
+                self._cond.wait(min(remaining, 0.05))
+            return True

@@ -1,0 +1,155 @@
+"""Hold-to-run jogging of one coordinate in ACS, MCS or a PCS.
+
+A jog moves one coordinate with a 1-D ruckig velocity ramp (jerk-limited, one online step of
+a few microseconds per cycle). In ACS the coordinate is the joint itself, with half its
+acceleration and jerk limits, and it brakes so as to stand still inside its range. In MCS or a
+PCS the coordinate is one of X in that frame; every cycle the new X goes through the IK and the
+step is shortened so that no axis exceeds half its velocity limit (near a singularity the jog
+slows down). At a joint limit, the workspace border or a singular wrist the jog ends and says
+why; the controller then brings the axes to rest with the interpolator.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig
+
+from agebot_core.frames import Frame, x_from_mcs, x_to_mcs
+from agebot_core.kinematics import explain_ik, forward_kinematics, inverse_kinematics_codes
+from agebot_core.params import AXIS_NAMES, RobotParams
+
+JOG_HOLD_S = 0.2
+"""A continuous jog stops unless renewed within this time [s]."""
+JOG_SPEED_FRACTION = 0.25
+"""Joint jog speed at velocity 1.0, as a fraction of each axis's maximum [-]."""
+CART_ROT_SPEED = 0.5
+"""Cartesian jog angular speed at velocity 1.0 [rad/s]."""
+CART_ACC, CART_JERK = 1.0, 10.0
+"""Cartesian jog ramp: [m/s^2, m/s^3] (angles use the same numbers in rad)."""
+
+
+class Jog:
+    """One jog; :meth:`step` gives the next joint setpoint while :attr:`active`."""
+
+    def __init__(self, p: RobotParams, dt: float) -> None:
+        self.p = p
+        self.dt = dt
+        self.active = False
+        self.message: str | None = None
+        """Why the last jog ended early (limit, workspace), else None."""
+        self.frame = "MCS"
+        self.axis = 0
+        self.pcs: Frame | None = None
+        self._elbow = 1
+        self._deadline = 0.0
+        self._target = 0.0
+        self._otg = Ruckig(1, dt)
+        self._in = InputParameter(1)
+        self._out = OutputParameter(1)
+        self._x = np.zeros(7)
+        self.position = np.zeros(7)
+        self.velocity = np.zeros(7)
+        self.acceleration = np.zeros(7)
+
+    def start(self, frame: str, axis: int, velocity: float, now: float, position: np.ndarray,
+              elbow: int, pcs: Frame | None, speed_limit: float) -> None:
+        """Start (from rest) or renew a jog of coordinate ``axis`` at ``velocity`` (-1..1).
+
+        Args:
+            speed_limit: TCP speed at velocity 1.0 [m/s] (manual mode: 0.25 m/s).
+        """
+        same = self.active and (frame, axis, pcs) == (self.frame, self.axis, self.pcs)
+        if not same:
+            if frame != "ACS":
+                x = forward_kinematics(position, self.p)
+                self._x = x if pcs is None else x_from_mcs(x, pcs)
+            self.frame, self.axis, self.pcs, self._elbow = frame, axis, pcs, elbow
+            self.position = position.copy()
+            self.velocity = np.zeros(7)
+            self.acceleration = np.zeros(7)
+            inp = self._in
+            inp.control_interface = ControlInterface.Velocity
+            inp.current_position, inp.current_velocity = [0.0], [0.0]
+            inp.current_acceleration = [0.0]
+            if frame == "ACS":
+                inp.max_velocity = [float(self.p.max_velocity[axis])]
+                inp.max_acceleration = [float(self.p.max_acceleration[axis]) * 0.5]
+                inp.max_jerk = [float(self.p.max_jerk[axis]) * 0.5]
+            else:
+                inp.max_velocity, inp.max_acceleration = [10.0], [CART_ACC]
+                inp.max_jerk = [CART_JERK]
+            self.message = None
+            self.active = True
+        if frame == "ACS":
+            top = JOG_SPEED_FRACTION * float(self.p.max_velocity[axis])
+        else:
+            top = speed_limit if axis < 3 else CART_ROT_SPEED
+        self._target = velocity * top
+        self._deadline = now + JOG_HOLD_S
+
+    def halt(self) -> None:
+        """Ramp down now (button released)."""
+        self._deadline = -1.0
+
+    def step(self, now: float) -> None:
+        """Advance one cycle; updates ``position/velocity/acceleration``, may end the jog."""
+        inp = self._in
+        held = now <= self._deadline
+        target = self._target if held else 0.0
+        if self.frame == "ACS" and target != 0.0 and self._at_range_end(target):
+            self.message = f"jog stopped: {AXIS_NAMES[self.axis]} reached its range end"
+            self._target = target = 0.0
+        inp.target_velocity = [target]
+        inp.target_acceleration = [0.0]
+        result = self._otg.update(inp, self._out)
+        speed = float(self._out.new_velocity[0])
+        self._out.pass_to_input(inp)
+        if self.frame == "ACS":
+            self._step_joint(speed, float(self._out.new_acceleration[0]))
+            if result == Result.Finished and target == 0.0 and abs(speed) < 1e-12:
+                self.velocity = np.zeros(7)
+                self.acceleration = np.zeros(7)
+                self.active = False
+            return
+        x_new = self._x.copy()
+        x_new[self.axis] += speed * self.dt
+        x_mcs = x_new if self.pcs is None else x_to_mcs(x_new, self.pcs)
+        theta, status = inverse_kinematics_codes(x_mcs, self.p, self._elbow)
+        if int(status) != 0:
+            self.message = "jog stopped: " + explain_ik(x_mcs, self.p, self._elbow, int(status))
+            self.active = False
+            return
+        step = theta - self.position
+        ratio = float(np.max(np.abs(step) / (self.p.max_velocity * 0.5 * self.dt)))
+        if ratio > 1.0:  # near a singularity: shorten the step and slow the ramp
+            inp.current_velocity = [speed / ratio]
+            inp.current_acceleration = [0.0]
+            step = step / ratio
+            x_new = self._x + (x_new - self._x) / ratio
+        velocity = step / self.dt
+        self.acceleration = (velocity - self.velocity) / self.dt
+        self.velocity = velocity
+        self.position = self.position + step
+        self._x = x_new
+        if result == Result.Finished and not held and abs(speed) < 1e-12:
+            self.velocity = np.zeros(7)
+            self.acceleration = np.zeros(7)
+            self.active = False
+
+    def _at_range_end(self, target: float) -> bool:
+        """True when the joint must start braking now to stand inside its range."""
+        v = float(self._in.current_velocity[0])
+        a_max = float(self._in.max_acceleration[0])
+        j_max = float(self._in.max_jerk[0])
+        brake = v * v / (2.0 * a_max) + abs(v) * (a_max / j_max + 2.0 * self.dt)
+        lo, hi = self.p.position_limits[self.axis]
+        q = float(self.position[self.axis])
+        return (target > 0 and q + brake >= hi) or (target < 0 and q - brake <= lo)
+
+    def _step_joint(self, speed: float, acceleration: float) -> None:
+        self.position = self.position.copy()
+        self.position[self.axis] += speed * self.dt
+        self.velocity = np.zeros(7)
+        self.velocity[self.axis] = speed
+        self.acceleration = np.zeros(7)
+        self.acceleration[self.axis] = acceleration

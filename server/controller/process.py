@@ -1,0 +1,139 @@
+"""The controller process (``agebot controller``, started by ``agebot serve``).
+
+Hosts the motion controller, the Zenoh API and the store of one robot. Publishes
+``agebot/<id>/state`` at 50 Hz and ``agebot/<id>/events``, and holds the liveliness token
+``agebot/<id>/controller/alive`` that the drives watch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from server.api.service import ApiService
+from server.bus import keys
+from server.bus.config import load_cell_config, load_robot_config
+from server.bus.realtime import make_realtime, quiet_gc
+from server.bus.zenoh_session import open_session
+from server.controller.controller import STATE_PERIOD_S, Controller
+from server.controller.drive_link import DriveLink
+from server.store import Store
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="agebot controller",
+                                     description="AGEBOT motion controller, API and store")
+    parser.add_argument("--connect", action="append", default=None)
+    parser.add_argument("--robot-id", default=keys.DEFAULT_ROBOT_ID)
+    parser.add_argument("--config", default=None)
+    parser.add_argument("--cell", default=None)
+    parser.add_argument("--data-dir", default="data")
+    parser.add_argument("--virtual-time", action="store_true")
+    parser.add_argument("--secure", default=None)
+    return parser
+
+
+class ControllerProcess:
+    """Wires controller, API, store and publications on one Zenoh session."""
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        self.args = args
+        params, _raw = load_robot_config(args.config)
+        cell = load_cell_config(args.cell)
+        credentials: dict[str, Any] = {}
+        if args.secure:
+            from server.bus.security import credentials_for, load_profile
+
+            credentials = credentials_for(load_profile(Path(args.secure)), "controller")
+        if not args.virtual_time:
+            self.scheduling = make_realtime(20)  # Zenoh's threads inherit it
+        self.session = open_session("client", connect=args.connect or ["tcp/127.0.0.1:7447"],
+                                    **credentials)
+        self.store = Store(Path(args.data_dir))
+        interrupted = self.store.mark_interrupted_runs()
+        self.store.audit("controller_start", who="controller",
+                         detail={"interrupted_runs": interrupted})
+        self._events = self.session.declare_publisher(keys.events_key(args.robot_id))
+        self._state_pub = self.session.declare_publisher(keys.state_key(args.robot_id))
+        self.link = DriveLink(self.session, args.robot_id)
+        self.controller = Controller(params, cell, self.link, virtual_time=args.virtual_time,
+                                     on_event=self.publish_event, robot_id=args.robot_id)
+        self.api = ApiService(self.session, args.robot_id, self.controller, self.store, params,
+                              cell, restart_drive=self.restart_drive,
+                              recipes=self._recipes(params, cell))
+        self._token = self.session.liveliness().declare_token(
+            keys.controller_alive_key(args.robot_id))
+        self.stop_event = threading.Event()
+
+    def _recipes(self, params: Any, cell: Any) -> Any:
+        from server.api.recipes import RecipeService
+
+        return RecipeService(self.store, params, cell, lambda: self.controller,
+                             self.publish_event, data_dir=Path(self.args.data_dir))
+
+    def publish_event(self, event: dict[str, Any]) -> None:
+        """Publish one event (thread-safe)."""
+        self._events.put(json.dumps(event, allow_nan=False, default=float))
+
+    def restart_drive(self, axis: str) -> dict[str, Any]:
+        """Ask the supervisor to restart a dead drive process."""
+        for reply in self.session.get(keys.supervisor_key(self.args.robot_id, "restart"),
+                                      payload=json.dumps({"axis": axis}), timeout=5.0):
+            if reply.ok is not None:
+                answer = json.loads(reply.ok.payload.to_bytes())
+                if not answer.get("ok"):
+                    raise ValueError(answer.get("error", "restart refused"))
+                return dict(answer)
+        raise ValueError("drives/restart: no supervisor answered (cell not started by serve)")
+
+    def run(self) -> int:
+        """Run until SIGTERM/SIGINT."""
+        quiet_gc()
+        sys.setswitchinterval(0.001)  # a planning API thread yields the GIL to the loop often
+        self.controller.start()
+        while not self.stop_event.wait(STATE_PERIOD_S):
+            state = self.controller.latest_state()
+            if state:
+                state["control"] = {"holder": self.api.lease.holder()}
+                self._state_pub.put(json.dumps(state, allow_nan=False, default=float))
+        return 0
+
+    def close(self) -> None:
+        """Stop the loop, then undeclare and close."""
+        gc.unfreeze()
+        self.controller.close()
+        self.api.close()
+        if self.api.recipes is not None:
+            self.api.recipes.close()
+        self._token.undeclare()
+        self.link.close()
+        self.store.close()
+        self.session.close()
+
+
+def main(argv: list[str]) -> int:
+    """Entry point of ``agebot controller``."""
+    args = build_parser().parse_args(argv)
+    try:
+        process = ControllerProcess(args)
+    except (ValueError, OSError, zenoh.ZError) as exc:
+        print(f"agebot controller: cannot start: {exc}", file=sys.stderr)
+        return 2
+
+    def on_signal(signum: int, _frame: object) -> None:
+        process.stop_event.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    try:
+        return process.run()
+    finally:
+        process.close()

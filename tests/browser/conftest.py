@@ -1,0 +1,152 @@
+"""Fixtures of the HMI tests: Debian's chromium through Playwright, HMIs on free ports.
+
+Playwright never downloads a browser here: it drives ``/usr/bin/chromium`` (the Makefile
+installs it). Every test that fails leaves a screenshot of each page it opened in
+``test-artifacts/browser/``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import socket
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parents[1]
+sys.path.insert(0, str(HERE))
+
+CHROMIUM = os.environ.get("AGEBOT_CHROMIUM", "/usr/bin/chromium")
+CHROMIUM_ARGS = [
+    "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+    "--no-first-run",
+]
+ARTIFACTS = ROOT / "test-artifacts" / "browser"
+os.environ.setdefault("PLAYWRIGHT_SKIP_BROWSER_DOWNLOAD", "1")
+# A software-rendered chromium on a shared 2-core machine delays its 50 ms hold-to-run timer by
+# up to ~2 s while it renders a moving scene; the HMI would then stop and restart a held jog.
+# Release and tab close stop at once whatever this is (server/hmi/jog.py).
+os.environ.setdefault("AGEBOT_HMI_HOLD_TIMEOUT_S", "2.5")
+
+
+def free_port() -> int:
+    """A TCP port on loopback that is free now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def wait_for(predicate: Callable[[], Any], timeout: float = 10.0, period: float = 0.02,
+             what: str = "condition") -> Any:
+    """Poll ``predicate`` until it returns a truthy value; fail the test after ``timeout``."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(period)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[Any]) -> Iterator[None]:
+    outcome = yield
+    report = outcome.get_result()  # type: ignore[attr-defined]
+    setattr(item, f"rep_{report.when}", report)
+
+
+@pytest.fixture(scope="session")
+def browser() -> Iterator[Any]:
+    """One headless Debian chromium for the session."""
+    if not Path(CHROMIUM).exists():
+        pytest.skip(f"{CHROMIUM} is not installed (apt-get install chromium)")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture
+def open_page(browser: Any, request: pytest.FixtureRequest) -> Iterator[Callable[..., Any]]:
+    """``open_page(url)``: a new browser context and page on ``url`` with the HMI loaded.
+
+    On failure every page still open gets a screenshot in ``test-artifacts/browser``.
+    """
+    contexts: list[Any] = []
+    pages: list[Any] = []
+
+    def open_(url: str, wait_status: bool = True) -> Any:
+        ctx = browser.new_context(viewport={"width": 1100, "height": 760})
+        contexts.append(ctx)
+        page = ctx.new_page()
+        page.set_default_timeout(45_000)
+        pages.append(page)
+        page.goto(url)
+        if wait_status:
+            page.wait_for_selector(".ag-status", timeout=30_000)
+        return page
+
+    yield open_
+    failed = getattr(request.node, "rep_call", None)
+    if failed is not None and failed.failed:
+        ARTIFACTS.mkdir(parents=True, exist_ok=True)
+        name = re.sub(r"[^A-Za-z0-9_.-]+", "_", request.node.nodeid)
+        for k, page in enumerate(pages):
+            try:
+                if not page.is_closed():
+                    page.screenshot(path=str(ARTIFACTS / f"{name}-{k}.png"))
+            except Exception:
+                pass
+    for ctx in contexts:
+        with contextlib.suppress(Exception):
+            ctx.close()
+
+
+@pytest.fixture
+def fake_hmi() -> Iterator[tuple[Any, Any, str]]:
+    """An HMI on a free port in front of a :class:`fake_cell.FakeCell`: (app, cell, url)."""
+    from fake_cell import FakeCell, fake_factory
+
+    from server.hmi.app import start_hmi
+
+    cell = FakeCell()
+    app = start_hmi(port=free_port(), factory=fake_factory(cell))
+    try:
+        yield app, cell, f"http://127.0.0.1:{app.port}"
+    finally:
+        app.stop()
+        cell.close()
+
+
+def click(page: Any, name: str) -> None:
+    """Click the button labelled ``name`` (without waiting for navigations: there are none)."""
+    page.get_by_role("button", name=name, exact=True).click(no_wait_after=True)
+
+
+def session_of(app: Any, timeout: float = 10.0) -> Any:
+    """The ClientUi of the only browser connected to ``app``."""
+    return wait_for(lambda: next(iter(app.clients.values()), None), timeout, what="a browser")
+
+
+def field(page: Any, label: str) -> Any:
+    """The visible input (text or dropdown) that viser labels ``label``."""
+    return page.locator(f"div:has(> div > p > label:text-is('{label}')) input").filter(
+        visible=True).first
+
+
+def choose(page: Any, label: str, option: str) -> None:
+    """Pick ``option`` in the visible dropdown labelled ``label``."""
+    field(page, label).click(no_wait_after=True)
+    page.get_by_role("option", name=option, exact=True).filter(visible=True).first.click(
+        no_wait_after=True)

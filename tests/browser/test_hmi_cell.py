@@ -1,0 +1,297 @@
+"""The HMI in headless chromium against the real cell: ``agebot serve --headless`` (controller,
+seven drive processes, Zenoh API, store) in a subprocess, and the HMI as its API client.
+
+One cell serves the whole module (it takes seconds to start); each test leaves it standing,
+enabled or not, with no jog and no lease held. The store holds an engineer ``eng``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from conftest import HERE, choose, click, field, free_port, wait_for
+from forged_client import ForgedClient
+
+from server.hmi.app import HmiApp, start_hmi
+from server.hmi.devcell import DevCell
+
+ENGINEER = ("eng", "eng-secret-42")
+RECIPES = HERE / "recipes"
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from server.store import Store
+
+    path = tmp_path_factory.mktemp("cell")
+    with Store(path) as store:
+        store.add_user(ENGINEER[0], ENGINEER[1], "engineer", who="test")
+    return path
+
+
+@pytest.fixture(scope="module")
+def cell(data_dir: Path) -> Iterator[DevCell]:
+    c = DevCell(data_dir, data_dir / "serve.log")
+    try:
+        c.start()
+    except RuntimeError as exc:
+        pytest.fail(str(exc))
+    try:
+        yield c
+    finally:
+        c.stop()
+
+
+@pytest.fixture(scope="module")
+def hmi(cell: DevCell) -> Iterator[HmiApp]:
+    app = start_hmi(connect=cell.endpoint, robot_id=cell.robot_id, port=free_port())
+    try:
+        yield app
+    finally:
+        app.stop()
+
+
+@pytest.fixture(scope="module")
+def robot(cell: DevCell) -> Iterator[Any]:
+    """An API client that only watches (and cleans up between tests)."""
+    with cell.client("test-observer") as r:
+        yield r
+
+
+@pytest.fixture
+def url(hmi: HmiApp, robot: Any) -> Iterator[str]:
+    yield f"http://127.0.0.1:{hmi.port}"
+    # leave the cell as the next test expects it: nobody holds control, no E-stop latched
+    with contextlib.suppress(Exception):
+        state = robot.state()
+        if state["estop"] or state["state"] == "error_stop":
+            robot.acquire("test-cleanup")
+            robot.reset()
+            robot.release()
+
+
+def _no_holder(robot: Any) -> bool:
+    return not (robot.state().get("control") or {}).get("holder")
+
+
+def _state(robot: Any) -> dict[str, Any]:
+    return dict(robot.state())
+
+
+def _login(page: Any, user: str, password: str) -> None:
+    page.get_by_role("tab", name="Login").click(no_wait_after=True)
+    field(page, "User").fill(user)
+    field(page, "Password").fill(password)
+    click(page, "Log in")
+    page.wait_for_selector(".ag-login[data-role=engineer]")
+
+
+def _operate(page: Any, robot: Any) -> None:
+    """Log in as engineer, take control, acknowledge alarms, enable; wait for standby."""
+    _login(page, *ENGINEER)
+    click(page, "Take control")
+    page.wait_for_selector('.ag-status[data-holder]:not([data-holder=""])')
+    deadline = time.monotonic() + 60.0
+    while _state(robot)["state"] != "standby":
+        # the drives may have reported late on this busy machine: reset, then enable
+        if time.monotonic() > deadline:
+            pytest.fail(f"the cell does not reach standby: {_state(robot)['alarms'][-3:]}")
+        state = _state(robot)
+        if state["state"] != "disabled" or state["alarms"]:
+            click(page, "Reset")
+            wait_for(lambda: _state(robot)["state"] == "disabled", timeout=10.0,
+                     what="disabled after reset")
+        click(page, "Enable")
+        with contextlib.suppress(pytest.fail.Exception):
+            wait_for(lambda: _state(robot)["state"] == "standby", timeout=10.0,
+                     what="standby")
+    page.get_by_role("tab", name="Jog").click(no_wait_after=True)
+
+
+def _hold(page: Any, label: str) -> None:
+    page.get_by_role("button", name=label, exact=True).hover()
+    page.mouse.down()
+
+
+def _release(page: Any, hmi: HmiApp) -> None:
+    """Release the mouse and wait until the HMI has processed the release (the click)."""
+    t = time.monotonic()
+    page.mouse.up()
+    wait_for(lambda: any(ui.jog.worker.released_at > t for ui in list(hmi.clients.values())),
+             timeout=20.0, what="the HMI to see the release")
+
+
+def _standing(robot: Any) -> bool:
+    s = _state(robot)
+    return s["state"] in ("standby", "disabled") and s["program"]["kind"] != "jog" and max(
+        abs(v) for v in s["joint_velocities"]) < 1e-3
+
+
+def test_page_loads_and_renders_the_cell(url: str, hmi: HmiApp, robot: Any,
+                                         open_page: Any) -> None:
+    page = open_page(url)
+    page.wait_for_selector('.ag-status[data-connected="true"]')
+    page.locator("canvas").first.wait_for()
+    wait_for(lambda: hmi.scene.updates > 0, what="a robot pose from the state publication")
+    d1 = float(page.locator("[data-axis=d1]").first.inner_text())
+    assert 0.0 <= d1 <= 6000.0
+    assert d1 == pytest.approx(_state(robot)["joints"][0], abs=0.1)
+
+
+def test_hold_d1_plus_moves_the_belt_axis_and_release_stops_it(url: str, robot: Any,
+                                                                hmi: HmiApp,
+                                                                open_page: Any) -> None:
+    page = open_page(url)
+    _operate(page, robot)
+    start = _state(robot)["joints"][0]
+    _hold(page, "d1 +")
+    wait_for(lambda: _state(robot)["joints"][0] > start + 5.0, timeout=10.0, what="d1 to move")
+    assert _state(robot)["program"]["kind"] == "jog"
+    _release(page, hmi)
+    wait_for(lambda: _standing(robot), timeout=5.0, what="the robot to stand")
+    stopped = _state(robot)["joints"][0]
+    time.sleep(0.4)
+    assert abs(_state(robot)["joints"][0] - stopped) < 0.05
+    assert stopped > start + 5.0
+
+
+def test_closing_the_tab_mid_jog_stops_the_robot(url: str, robot: Any, hmi: HmiApp,
+                                                 open_page: Any) -> None:
+    page = open_page(url)
+    _operate(page, robot)
+    _hold(page, "d1 -")
+    wait_for(lambda: _state(robot)["program"]["kind"] == "jog" and
+             abs(_state(robot)["joint_velocities"][0]) > 1.0, timeout=10.0, what="the jog")
+    page.close()
+    wait_for(lambda: _standing(robot), timeout=5.0, what="the robot to stop")
+    wait_for(lambda: _no_holder(robot), timeout=5.0, what="the lease to be given back")
+    alarms = [a.get("code") for a in _state(robot)["alarms"]]
+    assert "lease_expired" not in alarms, "the HMI must give control back, not let it expire"
+
+
+def test_a_viewer_cannot_jog(url: str, robot: Any, open_page: Any) -> None:
+    page = open_page(url)
+    button = page.get_by_role("button", name="d1 +", exact=True)
+    assert button.is_disabled()
+    before = _state(robot)["joints"]
+    forged = ForgedClient(url)
+    try:
+        uuid = forged.button_uuid("d1 +")
+        for _ in range(15):
+            forged.send({"type": "GuiButtonHoldMessage", "uuid": uuid, "frequency": 20.0})
+            time.sleep(0.05)
+        wait_for(lambda: any("jog refused: the viewer role" in str(m)
+                             for m in list(forged.messages)), what="the refusal notice")
+    finally:
+        forged.close()
+    state = _state(robot)
+    assert state["program"]["kind"] != "jog"
+    assert max(abs(a - b) for a, b in zip(state["joints"], before, strict=True)) < 0.05
+
+
+def test_estop_stops_the_robot_and_latches_until_reset(url: str, robot: Any, hmi: HmiApp,
+                                                       open_page: Any) -> None:
+    page = open_page(url)
+    _operate(page, robot)
+    _hold(page, "d1 +")
+    wait_for(lambda: abs(_state(robot)["joint_velocities"][0]) > 1.0, timeout=10.0,
+             what="the jog")
+    # E-STOP works from any browser and any role: a viewer's pendant presses it mid-jog
+    other = open_page(url)
+    click(other, "E-STOP")
+    other.wait_for_selector('.ag-status[data-estop="true"]')
+    wait_for(lambda: max(abs(v) for v in _state(robot)["joint_velocities"]) < 1e-3,
+             timeout=5.0, what="standstill after the E-stop")
+    assert _state(robot)["state"] == "estop"
+    _release(page, hmi)
+    page.wait_for_selector('.ag-status[data-estop="true"]')
+    click(page, "Enable")
+    page.get_by_text("enable failed").first.wait_for()
+    time.sleep(0.3)
+    assert _state(robot)["estop"] and _state(robot)["state"] == "estop"
+    click(page, "Reset")
+    page.wait_for_selector('.ag-status[data-estop="false"]')
+    wait_for(lambda: _state(robot)["state"] == "disabled", what="disabled after reset")
+
+
+def test_a_malformed_recipe_shows_its_line_and_changes_nothing(url: str, robot: Any,
+                                                              open_page: Any) -> None:
+    page = open_page(url)
+    _login(page, *ENGINEER)
+    before = robot.list_recipes()
+    page.get_by_role("tab", name="Recipes").click(no_wait_after=True)
+    with page.expect_file_chooser() as chooser:
+        click(page, "Upload recipe (YAML)")
+    chooser.value.set_files(str(RECIPES / "hmi-broken.yaml"))
+    report = page.locator('.ag-check[data-ok="false"]')
+    report.wait_for()
+    assert report.locator('.ag-err[data-line="12"]').count() == 1
+    assert "speed" in report.inner_text()
+    assert robot.list_recipes() == before
+
+
+def test_a_good_recipe_runs_with_progress_shown(url: str, robot: Any, open_page: Any) -> None:
+    page = open_page(url)
+    _operate(page, robot)
+    page.get_by_role("tab", name="Recipes").click(no_wait_after=True)
+    with page.expect_file_chooser() as chooser:
+        click(page, "Upload recipe (YAML)")
+    chooser.value.set_files(str(RECIPES / "hmi-short.yaml"))
+    page.wait_for_selector('.ag-check[data-ok="true"]')
+    wait_for(lambda: field(page, "Recipe").input_value() == "hmi-short", what="the recipe list")
+    click(page, "Preview path in 3D")
+    page.get_by_text("path points shown").first.wait_for()
+    start = _state(robot)["joints"]
+    click(page, "Run")
+    page.wait_for_selector('.ag-progress[data-running="true"]', timeout=30_000)
+    seen: list[float] = []
+
+    def progressed() -> bool:
+        el = page.locator(".ag-progress").first
+        if el.get_attribute("data-running") == "true":
+            seen.append(float(el.get_attribute("data-progress") or 0.0))
+        return len(seen) > 0 and max(seen) > 0.0
+
+    wait_for(progressed, timeout=60.0, what="progress above 0 %")
+    assert "step" in page.locator(".ag-progress").first.inner_text()
+    wait_for(lambda: _state(robot)["program"]["kind"] != "recipe", timeout=120.0,
+             what="the end of the recipe")
+    runs = robot.recipe_runs()
+    assert runs and runs[0].get("outcome") == "completed"
+    assert _state(robot)["joints"] != start or max(seen) > 0.0
+
+
+def test_a_point_taught_in_pcs_survives_a_restart(url: str, cell: DevCell, robot: Any,
+                                                  hmi: HmiApp, open_page: Any) -> None:
+    page = open_page(url)
+    _operate(page, robot)
+    page.get_by_role("tab", name="Teach").click(no_wait_after=True)
+    field(page, "Point name").fill("wash_entry")
+    choose(page, "Frame", "PCS")
+    choose(page, "PCS", "washing")
+    click(page, "Save point")
+    row = page.locator('tr[data-point="wash_entry"]')
+    row.wait_for()
+    assert "PCS washing" in row.inner_text()
+    saved = next(p for p in robot.list_points() if p["name"] == "wash_entry")
+    click(page, "Release control")
+    wait_for(lambda: _no_holder(robot), what="the lease to be released")
+    # restart the cell on the same endpoint and data folder; the HMI reconnects by itself
+    cell.stop()
+    page.wait_for_selector('.ag-status[data-connected="false"]', timeout=20_000)
+    cell.start()
+    page.wait_for_selector('.ag-status[data-connected="true"]', timeout=60_000)
+    page.reload()
+    page.get_by_role("tab", name="Teach").click(no_wait_after=True)
+    row = page.locator('tr[data-point="wash_entry"]')
+    row.wait_for(timeout=30_000)
+    assert "PCS washing" in row.inner_text()
+    with cell.client("test-after-restart") as fresh:
+        again = next(p for p in fresh.list_points() if p["name"] == "wash_entry")
+    assert again["frame"] == "PCS" and again["pcs"] == "washing"
+    assert again["values"] == pytest.approx(saved["values"])

@@ -1,0 +1,107 @@
+"""Start a real cell (``agebot serve`` as a child process) on a free loopback port for tests."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from server.client import Agebot, AgebotApiError
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Cell:
+    """A running ``agebot serve`` and helpers to talk to it."""
+
+    def __init__(self, data_dir: Path, *, headless: bool = True, virtual_time: bool = False,
+                 robot_id: str = "test", extra: list[str] | None = None,
+                 http_port: int | None = None, credentials: dict[str, str] | None = None
+                 ) -> None:
+        self.port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.robot_id = robot_id
+        self.data_dir = data_dir
+        self.credentials = credentials or {}
+        self.http_port = http_port or free_port()
+        argv = [sys.executable, "-m", "server.cli", "serve", "--listen", self.endpoint,
+                "--robot-id", robot_id, "--data-dir", str(data_dir),
+                "--http-port", str(self.http_port)]
+        if headless:
+            argv.append("--headless")
+        if virtual_time:
+            argv.append("--virtual-time")
+        argv += extra or []
+        self.log_path = data_dir / "serve.log"
+        data_dir.mkdir(parents=True, exist_ok=True)
+        self._log = open(self.log_path, "ab")  # noqa: SIM115 - closed in stop()
+        self.process = subprocess.Popen(argv, cwd=ROOT, stdout=self._log, stderr=subprocess.STDOUT,
+                                        start_new_session=True)
+
+    def client(self, name: str = "test-script", **kwargs: Any) -> Agebot:
+        options = {**self.credentials, **kwargs}
+        return Agebot(connect=self.endpoint, robot_id=self.robot_id, name=name, **options)
+
+    def wait_ready(self, timeout: float = 30.0) -> Agebot:
+        """Wait until the controller answers and all seven drives report; return a client."""
+        deadline = time.monotonic() + timeout
+        last: Exception | None = None
+        while time.monotonic() < deadline:
+            if self.process.poll() is not None:
+                raise RuntimeError(f"serve exited with {self.process.returncode}:\n{self.log()}")
+            try:
+                robot = self.client(timeout=1.0)
+            except Exception as exc:  # router not up yet
+                last = exc
+                time.sleep(0.2)
+                continue
+            try:
+                state = robot.state()
+                if all(d["alive"] and d["state"] != "no actual" for d in state["drives"]):
+                    robot.timeout = 10.0
+                    return robot
+            except AgebotApiError as exc:
+                last = exc
+            robot.close()
+            time.sleep(0.2)
+        raise TimeoutError(f"cell not ready after {timeout} s ({last}):\n{self.log()}")
+
+    def log(self) -> str:
+        if not self._log.closed:
+            self._log.flush()
+        return self.log_path.read_text(errors="replace")[-6000:]
+
+    def stop(self) -> None:
+        """SIGTERM the whole process group, then SIGKILL what is left."""
+        if self.process.poll() is None:
+            os.killpg(self.process.pid, signal.SIGTERM)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self.process.wait(15)
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(self.process.pid, signal.SIGKILL)
+        self.process.wait()
+        self._log.close()
+
+
+def wait_for(predicate: Callable[[], bool], timeout: float, period: float = 0.02) -> bool:
+    """Poll ``predicate`` until true or ``timeout`` [s]."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(period)
+    return bool(predicate())

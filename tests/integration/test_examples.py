@@ -1,0 +1,47 @@
+"""The scripts in examples/ run as they stand against a real cell (smoke tests)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from cellproc import ROOT, Cell
+
+
+@pytest.fixture(scope="module")
+def cell(tmp_path_factory: pytest.TempPathFactory):
+    c = Cell(tmp_path_factory.mktemp("examples"))
+    try:
+        c.wait_ready(60.0).close()
+        yield c
+    finally:
+        c.stop()
+
+
+def run_example(cell: Cell, name: str) -> str:
+    out = subprocess.run([sys.executable, str(ROOT / "examples" / name), "--connect",
+                          cell.endpoint, "--robot-id", cell.robot_id], cwd=ROOT,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stdout + out.stderr
+    return out.stdout
+
+
+def test_query_state(cell: Cell) -> None:
+    out = run_example(cell, "query_state.py")
+    assert "state disabled" in out or "state standby" in out
+    assert "state messages in 0.3 s" in out
+
+
+def test_jog_axis(cell: Cell) -> None:
+    out = run_example(cell, "jog_axis.py")
+    moved = float(out.split("d1 moved ")[1].split(" mm")[0])
+    assert moved > 50.0
+
+
+def test_teach_points(cell: Cell) -> None:
+    out = run_example(cell, "teach_points.py")
+    assert "taught example_start ACS" in out
+    assert "in PCS washing" in out
+    assert "example_along" in out.splitlines()[-1]

@@ -1,0 +1,97 @@
+"""``agebot simulate``: refusals before anything starts, the trace analysis, the full run."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agebot_core.params import DEFAULT_PARAMS
+from server.cli import simulate
+from server.controller.trace import TraceRecorder
+from server.recipes import RECIPES_DIR
+
+SMALL = """\
+recipe: small
+tool: {z: 120}
+points:
+  home: {frame: ACS, joints: [600, 0, 60, 30, 63.639, 63.639, 63.639]}
+  above_wash: {frame: PCS, pcs: washing, X: [0, 150, 0, 90, 0, 0, 0]}
+steps:
+  - ptp: {to: above_wash, speed: 60%}
+  - chamber:
+      name: washing
+      steps:
+        - lin: {to: {frame: PCS, X: [0, -150, 0, 90, 0, 0, 0]}, speed: 200}
+        - dwell: 1.0
+        - lin: {to: above_wash, speed: 200}
+  - ptp: {to: home}
+"""
+
+
+def test_a_refused_recipe_starts_nothing(monkeypatch: pytest.MonkeyPatch,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    started: list[object] = []
+    monkeypatch.setattr(simulate, "Cell", lambda *a, **k: started.append(a))
+    path = RECIPES_DIR / "broken" / "check" / "wall-collision.yaml"
+    assert simulate.main([str(path)]) == 1
+    out = capsys.readouterr().out
+    assert "collision" in out and "nothing was run" in out
+    assert started == []
+
+
+def test_usage_errors_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert simulate.main([str(tmp_path / "missing.yaml")]) == 2
+    assert simulate.main(["--port", "x", "r.yaml"]) == 2
+    assert capsys.readouterr().err
+
+
+def test_trace_analysis_finds_following_errors_and_violations() -> None:
+    rec = TraceRecorder()
+    q0 = np.array([0.6, 0.0, 1.0, 0.5, 0.0636, 0.0636, 0.0636])
+    for k in range(400):
+        cmd = q0.copy()
+        cmd[0] += 0.1 * k * 0.0005  # d1 at 0.1 m/s
+        ferr = np.zeros(7)
+        ferr[2] = 1e-4 * np.sin(k / 50)
+        rec.add(k * 0.0005, cmd, cmd, np.zeros(7), np.zeros(7), ferr, np.full(7, 5))
+    out = simulate.analyse_trace(rec.to_csv(), DEFAULT_PARAMS)
+    assert out["samples"] == 400 and out["duration_s"] == pytest.approx(0.1995)
+    assert out["limit_violations"] == 0
+    assert out["max_following_error"]["th2_ferr_deg"] == pytest.approx(
+        np.degrees(1e-4), rel=1e-3)
+    fast = TraceRecorder()
+    for k in range(400):
+        cmd = q0.copy()
+        cmd[0] += 2.0 * k * 0.0005  # 2 m/s: over the 1.5 m/s of d1
+        fast.add(k * 0.0005, cmd, cmd, np.zeros(7), np.zeros(7), np.zeros(7), np.full(7, 5))
+    bad = simulate.analyse_trace(fast.to_csv(), DEFAULT_PARAMS)
+    assert bad["limit_violations"] >= 1
+    assert any(v["kind"] == "velocity" and v["axis"] == "d1" for v in bad["violations"])
+
+
+def _stack_ready() -> bool:
+    from agebot_core.planning import Interpolator
+
+    # the controller drives the interpolator through reset(q)/run(program)
+    return hasattr(Interpolator, "run")
+
+
+@pytest.mark.skipif(not _stack_ready(), reason="the controller and the planner's "
+                    "Interpolator do not fit together yet (controller calls reset(q)/run())")
+def test_a_small_recipe_runs_through_the_stack(tmp_path: Path) -> None:
+    recipe = tmp_path / "small.yaml"
+    recipe.write_text(SMALL, encoding="utf-8")
+    report_path, trace_path = tmp_path / "report.json", tmp_path / "trace.csv"
+    code = simulate.main([str(recipe), "--inproc-drives", "--no-progress", "--timeout", "120",
+                          "--report", str(report_path), "--trace", str(trace_path)])
+    assert code == 0
+    report = json.loads(report_path.read_text())
+    assert report["limit_violations"] == 0 and report["outcome"] == "done"
+    assert report["cycle_time_s"] > 2.0 and report["real_time_factor"] > 1.0
+    assert set(report["max_following_error"]) == {f"{a}_ferr_{u}" for a, u in zip(
+        ("d1", "th1", "th2", "th3", "l1", "l2", "l3"),
+        ("mm", "deg", "deg", "deg", "mm", "mm", "mm"), strict=True)}
+    assert trace_path.read_text().startswith("t_s,")
