@@ -10,12 +10,12 @@ import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy: tiny matrices, no threads
 
-import importlib  # noqa: E402
-import json  # noqa: E402
-import pkgutil  # noqa: E402
-import sys  # noqa: E402
-import traceback  # noqa: E402
-from pathlib import Path  # noqa: E402
+import importlib
+import json
+import pkgutil
+import sys
+import traceback
+from pathlib import Path
 
 
 def main(argv: list[str]) -> int:

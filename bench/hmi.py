@@ -120,6 +120,38 @@ def _field(page: Any, label: str) -> Any:
         visible=True).first
 
 
+def _open_tab(page: Any, name: str) -> None:
+    """Select a control panel tab (clicks again if a busy page missed the click)."""
+    tab = page.get_by_role("tab", name=name, exact=True).first
+    for attempt in range(6):
+        tab.click(no_wait_after=True)
+        try:
+            page.wait_for_function("el => el.getAttribute('aria-selected') === 'true'",
+                                   arg=tab.element_handle(), timeout=5_000)
+            return
+        except Exception:
+            if attempt == 5:
+                raise
+
+
+def _enable(page: Any, robot: Any) -> None:
+    """Acknowledge start-up alarms (Reset) and enable through the HMI, until standby."""
+    deadline = time.monotonic() + 60.0
+    while robot.state()["state"] != "standby":
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"hmi bench: the cell does not reach standby: "
+                               f"{robot.state()['alarms'][-3:]}")
+        state = robot.state()
+        if state["state"] != "disabled" or state["alarms"]:
+            page.get_by_role("button", name="Reset", exact=True).click(no_wait_after=True)
+            _wait(lambda: robot.state()["state"] == "disabled", 10.0, "disabled", page)
+        page.get_by_role("button", name="Enable", exact=True).click(no_wait_after=True)
+        try:
+            _wait(lambda: robot.state()["state"] == "standby", 10.0, "standby", page)
+        except TimeoutError:
+            continue
+
+
 def measure(url: str, robot: Any) -> dict[str, Any]:
     """Drive the HMI at ``url`` in chromium; ``robot`` is an API client that watches the cell."""
     from playwright.sync_api import sync_playwright
@@ -135,7 +167,7 @@ def measure(url: str, robot: Any) -> dict[str, Any]:
                 page.on("websocket", lambda ws: ws.on("framereceived", rec.on_frame))
                 page.goto(url)
                 page.wait_for_selector('.ag-status[data-connected="true"]', timeout=90_000)
-                page.get_by_role("tab", name="Login").click(no_wait_after=True)
+                _open_tab(page, "Login")
                 _field(page, "User").fill(USER[0])
                 _field(page, "Password").fill(USER[1])
                 page.get_by_role("button", name="Log in", exact=True).click(no_wait_after=True)
@@ -143,11 +175,8 @@ def measure(url: str, robot: Any) -> dict[str, Any]:
                 page.get_by_role("button", name="Take control", exact=True).click(
                     no_wait_after=True)
                 page.wait_for_selector('.ag-status[data-holder]:not([data-holder=""])')
-                if robot.state()["state"] == "disabled":
-                    page.get_by_role("button", name="Enable", exact=True).click(
-                        no_wait_after=True)
-                _wait(lambda: robot.state()["state"] == "standby", 20.0, "standby")
-                page.get_by_role("tab", name="Jog").click(no_wait_after=True)
+                _enable(page, robot)
+                _open_tab(page, "Jog")
                 return _presses(page, robot, rec)
             finally:
                 browser.close()

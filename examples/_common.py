@@ -8,7 +8,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a source checkout
 
-from server.client import Agebot  # noqa: E402
+from server.client import Agebot
 
 
 def connect(description: str) -> tuple[Agebot, argparse.Namespace]:

@@ -118,11 +118,11 @@ def cp_segments(draw: st.DrawFn) -> tuple[object, object]:
     if kind == "circ":
         mid = X0[:3] + 0.5 * d + np.array([draw(offset), draw(offset), draw(offset)]) * 0.5
         try:
-            geo = circle_through(X0, mid, end)
+            arc = circle_through(X0, mid, end)
         except PlanningError:
             assume(False)
-        assume(geo.radius < 1.0)
-        return Circ(tuple(end), via=tuple(mid), speed=speed), geo
+        assume(arc.radius < 1.0)
+        return Circ(tuple(end), via=tuple(mid), speed=speed), arc
     pts = [tuple(X0[:3] + np.array([draw(offset), draw(offset), draw(offset)]))
            for _ in range(draw(st.integers(2, 4)))]
     pts.append(tuple(end[:3]))
@@ -296,15 +296,17 @@ def test_jog_stays_inside_the_joint_range_and_ramps_to_rest() -> None:
 @pytest.mark.parametrize(("program", "message"), [
     (lambda: [Lin((-3.0, 0.85, 2.5, math.pi / 2, 0, 0, 0))],
      r"segment 0 \(LIN\) at .* mm along the path: X = .* is unreachable"),
-    (lambda: [Lin(tuple(X0 + [0, 0, 0, 0, 0.9, 0, 0]))],
+    (lambda: [Lin(tuple(X0 + np.array([0, 0, 0, 0, 0.9, 0, 0])))],
      r"segment 0 \(LIN\) at .* mm along the path: .*wrist orientation .* is unreachable"),
     (lambda: [Ptp((1.0, 0.0, 3.0, 0.0, 0.06, 0.06, 0.06))],
      r"segment 0 \(PTP\): target: th2 = 171\.9 deg is outside -150\.\.150 deg"),
-    (lambda: [Lin(tuple(X0 + [0, 0, 0.1, 0, 0, 0, 0])), Ptp((-3.0, 0.85, 2.5, 0, 0, 0, 0), "MCS")],
+    (lambda: [Lin(tuple(X0 + np.array([0, 0, 0.1, 0, 0, 0, 0]))),
+              Ptp((-3.0, 0.85, 2.5, 0, 0, 0, 0), "MCS")],
      r"segment 1 \(PTP\): target X = \[-3000, .* is unreachable"),
-    (lambda: [Circ(tuple(X0 + [0, 0, 0.4, 0, 0, 0, 0]), via=tuple(X0[:3] + [0, 0, 0.2]))],
+    (lambda: [Circ(tuple(X0 + np.array([0, 0, 0.4, 0, 0, 0, 0])),
+                   via=tuple(X0[:3] + np.array([0, 0, 0.2])))],
      r"segment 0 \(CIRC\): via = \(-1200\.000, 850\.000, 2700\.000\) mm is collinear"),
-    (lambda: [Lin(tuple(X0 + [0, 0, 0.1, 0, 0, 0, 0]), speed=1.5)],
+    (lambda: [Lin(tuple(X0 + np.array([0, 0, 0.1, 0, 0, 0, 0])), speed=1.5)],
      r"segment 0 \(LIN\): speed = 1500 mm/s is above the TCP limit 1000 mm/s"),
     (lambda: [Nurbs(((-1.0, 0.85, 2.5), (-1.0, 0.9, 2.6), (-1.1, 0.9, 2.7)),
                     knots=(0, 0, 0, 1, 1, 1), degree=2)],
@@ -333,7 +335,7 @@ def test_sample_program_runs_a_recipe_like_sequence() -> None:
              pcs=frame, speed=0.5, blend=0.02),
         Lin((0.0, 0.1, 0.4, math.pi / 2, 0.0, 0.0, 0.0), "PCS", frame, speed=0.8),
     ]
-    samples = sample_program(program, inverse_kinematics(X0))
+    samples = sample_program(program, inverse_kinematics(X0))  # type: ignore[arg-type]
     _assert_limits(samples.position, samples.velocity, samples.acceleration)
     assert samples.segment.max() == 4
     assert samples.t[-1] > 1.0

@@ -64,7 +64,7 @@ def test_circle_through_via_point(radius: float, turn: float, tilt: float) -> No
     x0 = np.concatenate([p0, X0[3:]])
     via = centre + Rotation.from_rotvec(axis * 0.5 * turn).apply(start)
     end = centre + rot.apply(start)
-    x1 = np.concatenate([end, X0[3:] + [0.0, 0.1, 0.0, 0.0]])
+    x1 = np.concatenate([end, X0[3:] + np.array([0.0, 0.1, 0.0, 0.0])])
     arc = circle_through(x0, via, x1)
     assert arc.radius == pytest.approx(np.linalg.norm(start), rel=1e-9)
     assert abs(arc.sweep) == pytest.approx(turn, rel=1e-9)
@@ -86,7 +86,7 @@ def test_circle_by_centre_and_angle() -> None:
     assert np.allclose(end, expected, atol=1e-12)
     assert arc.tcp_length == pytest.approx(0.2 * math.pi / 2)
     with pytest.raises(PlanningError, match=r"off the plane"):
-        circle_by_centre(X0, centre + [0.0, 0.01, 0.0], 1.0)
+        circle_by_centre(X0, centre + np.array([0.0, 0.01, 0.0]), 1.0)
     with pytest.raises(PlanningError, match=r"angle = 0 deg"):
         circle_by_centre(X0, centre, 0.0)
 
@@ -95,7 +95,7 @@ def test_circle_through_collinear_points_is_refused() -> None:
     x1 = _x(0.0, 0.0, 0.4)
     with pytest.raises(PlanningError, match=r"via = \(-1200\.000, 800\.000, 2200\.000\) mm is "
                                             r"collinear"):
-        circle_through(X0, [-1.2, 0.8, 2.2], x1)
+        circle_through(X0, np.array([-1.2, 0.8, 2.2]), x1)
     with pytest.raises(PlanningError, match=r"via = .* collinear"):
         circle_through(X0, X0[:3], x1)  # coincides with the start
 
@@ -104,7 +104,7 @@ def test_rational_nurbs_is_an_exact_circle() -> None:
     # quarter circle of radius 0.2 as a rational quadratic B-spline
     r = 0.2
     c = X0[:3] + np.array([0.0, 0.0, r])
-    pts = np.array([X0[:3], X0[:3] + [r, 0.0, 0.0], c + [r, 0.0, 0.0]])
+    pts = np.array([X0[:3], X0[:3] + np.array([r, 0.0, 0.0]), c + np.array([r, 0.0, 0.0])])
     w = np.array([1.0, math.sqrt(0.5), 1.0])
     path = nurbs_path(X0, pts, w, np.array([0, 0, 0, 1, 1, 1.0]), degree=2)
     assert path.tcp_length == pytest.approx(r * math.pi / 2, rel=1e-12)
@@ -130,7 +130,7 @@ def test_nurbs_matches_scipy_bspline_when_weights_are_one() -> None:
 
 
 def test_nurbs_corners_are_found() -> None:
-    pts = np.array([X0[:3], X0[:3] + [0.1, 0, 0], X0[:3] + [0.1, 0.1, 0], X0[:3] + [0, 0.1, 0.1]])
+    pts = X0[:3] + np.array([[0.0, 0, 0], [0.1, 0, 0], [0.1, 0.1, 0], [0, 0.1, 0.1]])
     poly = nurbs_path(X0, pts, degree=1)
     assert len(poly.corner_lengths()) == 2
     smooth = nurbs_path(X0, pts, degree=3)
@@ -156,7 +156,7 @@ def test_bad_nurbs_data_is_refused(kwargs: dict, message: str) -> None:
 
 
 def test_nurbs_with_knots_must_start_at_the_robot() -> None:
-    pts = np.array([X0[:3] + [0.01, 0, 0], X0[:3] + [0.1, 0, 0], X0[:3] + [0.2, 0.1, 0]])
+    pts = X0[:3] + np.array([[0.01, 0, 0], [0.1, 0, 0], [0.2, 0.1, 0]])
     with pytest.raises(PlanningError, match=r"control_points\[0\] = .* is 10\.000 mm from the "
                                             r"start"):
         nurbs_path(X0, pts, knots=np.array([0, 0, 0, 1, 1, 1.0]), degree=2)

@@ -387,8 +387,7 @@ class Interpolator:
         """Args:
             params: robot parameters and limits.
             dt: cycle time [s].
-            position: start joints [m, rad]; the home pose of the wrist at d1 = 1 m, arm
-                upright when None.
+            position: start joints [m, rad]; the robot's home pose when None.
             margins: feed-rate margins.
             tcp_velocity_limit: TCP speed cap [m/s] for CP moves (manual mode: 0.25).
         """
@@ -399,7 +398,7 @@ class Interpolator:
         self.margins = margins
         self.tcp_velocity_limit = tcp_velocity_limit
         if position is None:
-            position = [1.0, 0.3, 1.2, -0.3, *([0.0636396] * 3)]
+            position = getattr(params, "home", (1.0, 0.3, 1.2, -0.3, 0.0636, 0.0636, 0.0636))
         self.q = np.asarray(position, dtype=float).reshape(7).copy()
         self.qd = np.zeros(7)
         self.qdd = np.zeros(7)
@@ -438,6 +437,8 @@ class Interpolator:
         """
         if self.status == InterpStatus.ESTOP:
             raise PlanningError("E-stop is latched: reset first")
+        if self.status == InterpStatus.JOGGING:
+            raise PlanningError("the robot is jogging: end the jog first")
         start = self._end_q if self.busy else self.q
         blocks, end = compile_program(program, start, self.p, self.margins,
                                       self.tcp_velocity_limit, self._count)

@@ -161,9 +161,7 @@ class ApiService:
 
     # -- cell state and control -------------------------------------------------------------
     def v_state(self, payload: dict[str, Any]) -> dict[str, Any]:
-        state = self.ctl.latest_state()
-        if not state:
-            raise ApiError("state: the controller is starting (no state yet)")
+        state = self.ctl.latest_state() or dict(self.ctl.call(self.ctl.state_payload))
         state["control"] = {"holder": self.lease.holder()}
         return {"state": state}
 

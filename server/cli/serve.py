@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import argparse
 import gc
-import os
 import json
+import os
 import signal
 import subprocess
 import sys

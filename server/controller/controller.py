@@ -173,7 +173,6 @@ class Controller:
         self._snapshot_wall = 0.0
         self._observer_seeded = False
         self._stream_start = 0.0
-        self._t0_ns = 0
         self._segment = -1
         self.outputs: dict[str, str] = {}
         """Cell outputs set by recipes (``spray``, ``air``, ...): ``on``/``off``."""
@@ -207,18 +206,21 @@ class Controller:
     def _drain_commands(self) -> None:
         while True:
             try:
-                fn, future = self._commands.get_nowait()
+                command = self._commands.get_nowait()
             except queue.Empty:
                 return
-            if future.set_running_or_notify_cancel():
-                try:
-                    result = fn()
-                except Exception as exc:  # the caller gets the error, the loop goes on
-                    future.set_exception(exc)
-                else:
-                    self._snapshot_wall = 0.0
-                    self._maybe_snapshot()
-                    future.set_result(result)
+            self._run_command(*command)
+
+    def _run_command(self, fn: Callable[[], Any], future: Future[Any]) -> None:
+        if future.set_running_or_notify_cancel():
+            try:
+                result = fn()
+            except Exception as exc:  # the caller gets the error, the loop goes on
+                future.set_exception(exc)
+            else:
+                self._snapshot_wall = 0.0
+                self._maybe_snapshot()
+                future.set_result(result)
 
     def latest_state(self) -> dict[str, Any]:
         """The last state snapshot (display units), refreshed every :data:`STATE_PERIOD_S`."""
@@ -301,11 +303,10 @@ class Controller:
 
     def _run_real(self) -> None:
         period = FRAME_SAMPLES_RT * DT
-        t0 = time.monotonic()
-        self._stream_start = t0
-        # sample k is due at t0 + k DT on the monotonic clock that the drives share
-        self._t0_ns = int(t0 * 1e9) - self.sample * codecs.SAMPLE_PERIOD_NS
-        next_wake = t0
+        now = time.monotonic()
+        self._stream_start = now
+        t0 = now - self.sample * DT  # sample k is computed for t0 + k DT
+        next_wake = now
         while not self._stop.is_set():
             self._drain_commands()
             now = time.monotonic()
@@ -331,12 +332,20 @@ class Controller:
                 del self._wake_lateness[:10000]
 
     def _run_virtual(self) -> None:
+        # Virtual time stands still while nothing moves, so that a command lands at the same
+        # virtual time however long it took to arrive: the same inputs give the same trace.
         while not self._stop.is_set():
+            if not self._busy() and self._enable_step is None and self.motion is None:
+                self._maybe_snapshot()
+                try:
+                    command = self._commands.get(timeout=STATE_PERIOD_S)
+                except queue.Empty:
+                    continue
+                self._run_command(*command)
             self._drain_commands()
             seq = self._frame(FRAME_SAMPLES_VT)
             if not self.link.wait_frame(seq, VIRTUAL_TIMEOUT_S):
-                missing = [lk.axis for lk in self.link.links
-                           if lk.actual is None or lk.actual.seq != seq]
+                missing = [lk.axis for lk in self.link.links if lk.frame_seq != seq]
                 for axis in missing:
                     self.link.links[self.link.index[axis]].alive = False
                 self._drive_lost(missing, "did not answer a frame in virtual time")
@@ -354,12 +363,10 @@ class Controller:
             self.sample += 1
         self._seq = (self._seq + 1) & 0xFFFFFFFF
         first = self.sample - n
-        if self.virtual_time:
-            self.link.send_frame(self._seq, first, first * codecs.SAMPLE_PERIOD_NS, samples)
-        else:
-            self.link.send_frame(self._seq, first,
-                                 self._t0_ns + first * codecs.SAMPLE_PERIOD_NS, samples,
-                                 codecs.SETPOINT_MONOTONIC)
+        # The drives play the stream out on their own clocks, a jitter buffer after the first
+        # frame arrived (the samples' own time is sent for the record). The timestamped mode
+        # of the bus (SETPOINT_MONOTONIC) gave hundreds of underruns per move here: not used.
+        self.link.send_frame(self._seq, first, first * codecs.SAMPLE_PERIOD_NS, samples)
         self.frames += 1
         return self._seq
 
@@ -488,6 +495,14 @@ class Controller:
         return self.observer.update(l_m, (float(self.act_vel[4]), float(self.act_vel[5]),
                                           float(self.act_vel[6])))
 
+    def _control(self, controlword: int | None = None, axes: list[int] | None = None,
+                 injection: codecs.Injection = codecs.Injection.NONE, value: float = 0.0,
+                 clear: bool = False) -> None:
+        """Send a control message; in virtual time wait for every answer (lockstep)."""
+        seq = self.link.send_control(controlword, axes, injection, value, clear)
+        if self.virtual_time:
+            self.link.wait_control(seq, axes, VIRTUAL_TIMEOUT_S)
+
     def _drive_lost(self, axes: list[str], why: str) -> None:
         for axis in axes:
             self.raise_alarm("drive_lost", f"drive {axis} lost: {why}", axis)
@@ -530,9 +545,9 @@ class Controller:
         self.cmd = self.act.copy()
         self._sync_interp(self.cmd)
         self.elbow = elbow_of(self.cmd)
-        self.link.send_control(codecs.CW_SHUTDOWN)
+        self._control(codecs.CW_SHUTDOWN)
         self._enable_step = (0, codecs.DriveState.READY_TO_SWITCH_ON,
-                             self.now + ENABLE_TIMEOUT_S, future)
+                             time.monotonic() + ENABLE_TIMEOUT_S, future)
         return future
 
     def _advance_enable(self) -> None:
@@ -541,24 +556,24 @@ class Controller:
         states = [lk.actual.state if lk.actual else None for lk in self.link.links]
         if all(s == wanted for s in states):
             if step == 0:
-                self.link.send_control(codecs.CW_SWITCH_ON)
-                self._enable_step = (1, codecs.DriveState.SWITCHED_ON, self.now + ENABLE_TIMEOUT_S,
-                                     future)
+                self._control(codecs.CW_SWITCH_ON)
+                self._enable_step = (1, codecs.DriveState.SWITCHED_ON,
+                                     time.monotonic() + ENABLE_TIMEOUT_S, future)
             elif step == 1:
                 self.cmd = self.act.copy()
                 self._sync_interp(self.cmd)
-                self.link.send_control(codecs.CW_ENABLE_OPERATION)
+                self._control(codecs.CW_ENABLE_OPERATION)
                 self._enable_step = (2, codecs.DriveState.OPERATION_ENABLED,
-                                     self.now + ENABLE_TIMEOUT_S, future)
+                                     time.monotonic() + ENABLE_TIMEOUT_S, future)
             else:
                 self._enable_step = None
                 self._set_state(CellState.STANDBY)
                 future.set_result({"state": self.state.value})
-        elif self.now > deadline:
+        elif time.monotonic() > deadline:
             bad = [f"{lk.axis} is {s.label if s is not None else 'silent'}"
                    for lk, s in zip(self.link.links, states, strict=True) if s != wanted]
             self._enable_step = None
-            self.link.send_control(codecs.CW_SHUTDOWN)
+            self._control(codecs.CW_SHUTDOWN)
             future.set_exception(ControllerError(f"enable failed: waiting for {wanted.label}: "
                                                  + ", ".join(bad)))
 
@@ -607,7 +622,7 @@ class Controller:
         self._stop_requested = False
         status = self.interp.status
         if self.state in (CellState.ESTOP, CellState.ERROR_STOP):
-            self.link.send_control(codecs.CW_SHUTDOWN)
+            self._control(codecs.CW_SHUTDOWN)
             if self.motion is not None:
                 self._motion_finished("stopped", "E-stop or error stop")
             return
@@ -625,7 +640,7 @@ class Controller:
         if self.state in (CellState.MOVING, CellState.STOPPING):
             self._set_state(CellState.STANDBY)
         if after == CellState.DISABLED:
-            self.link.send_control(codecs.CW_SHUTDOWN)
+            self._control(codecs.CW_SHUTDOWN)
             self._set_state(CellState.DISABLED)
 
     # -- commands (run in the loop thread) --------------------------------------------------
@@ -645,10 +660,10 @@ class Controller:
 
     def cmd_disable(self) -> dict[str, Any]:
         if self.state in (CellState.ESTOP, CellState.ERROR_STOP, CellState.DISABLED):
-            self.link.send_control(codecs.CW_SHUTDOWN)
+            self._control(codecs.CW_SHUTDOWN)
             return {"state": self.state.value}
         if self.state == CellState.STANDBY and not self._busy():
-            self.link.send_control(codecs.CW_SHUTDOWN)
+            self._control(codecs.CW_SHUTDOWN)
             self._set_state(CellState.DISABLED)
         else:
             self._controlled_stop()
@@ -680,7 +695,7 @@ class Controller:
             self._fast_stop()
             self._set_state(CellState.ESTOP)
             if not self.interp.busy:
-                self.link.send_control(codecs.CW_SHUTDOWN)
+                self._control(codecs.CW_SHUTDOWN)
         return {"state": self.state.value}
 
     def cmd_reset(self) -> dict[str, Any]:
@@ -690,9 +705,9 @@ class Controller:
         if dead:
             raise ControllerError(f"reset refused: drive(s) {' '.join(dead)} not connected "
                                   "(restart them first)")
-        self.link.send_control(codecs.CW_DISABLE_VOLTAGE, clear=True)
-        self.link.send_control(codecs.CW_FAULT_RESET)
-        self.link.send_control(codecs.CW_SHUTDOWN)
+        self._control(codecs.CW_DISABLE_VOLTAGE, clear=True)
+        self._control(codecs.CW_FAULT_RESET)
+        self._control(codecs.CW_SHUTDOWN)
         self.alarms.clear()
         self.interp.reset()
         self._set_state(CellState.DISABLED)
@@ -785,7 +800,7 @@ class Controller:
 
     def cmd_inject(self, axis: int, injection: codecs.Injection, value: float = 0.0
                    ) -> dict[str, Any]:
-        self.link.send_control(None, axes=[axis], injection=injection, value=value)
+        self._control(None, axes=[axis], injection=injection, value=value)
         return {"axis": AXIS_NAMES[axis], "fault": injection.name.lower()}
 
     def cmd_record(self, on: bool) -> dict[str, Any]:
@@ -794,6 +809,14 @@ class Controller:
         elif self.trace is not None:
             self.last_trace, self.trace = self.trace, None
         return {"recording": self.trace is not None}
+
+    def _loop_stats(self) -> dict[str, Any]:
+        """Wake-up lateness of the real-time loop [us] over the last wake-ups, and counters."""
+        late = np.array(self._wake_lateness[-5000:]) * 1e6
+        return {"samples": self.sample, "frames": self.frames,
+                "jitter_p50_us": float(np.percentile(late, 50)) if late.size else None,
+                "jitter_p99_us": float(np.percentile(late, 99)) if late.size else None,
+                "wakeups": int(late.size)}
 
     # -- state snapshot ---------------------------------------------------------------------
     def state_payload(self) -> dict[str, Any]:
@@ -864,5 +887,6 @@ class Controller:
             "alarms": [a.as_dict() for a in self.alarms],
             "deadline_misses": self.deadline_misses,
             "virtual_time": self.virtual_time,
+            "loop": self._loop_stats(),
         }
 

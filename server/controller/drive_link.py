@@ -24,21 +24,29 @@ class AxisLink:
     alive: bool = False
     """Liveliness token present."""
     decode_errors: int = 0
+    frame_seq: int = -1
+    """Seq of the last setpoint frame this drive answered (virtual time)."""
 
 
 class DriveLink:
     """Publishers and subscribers of the seven drives of one robot."""
 
     def __init__(self, session: zenoh.Session, robot_id: str,
-                 axes: tuple[str, ...] = AXIS_NAMES) -> None:
+                 axes: tuple[str, ...] = AXIS_NAMES, lockstep: bool = False) -> None:
         self.axes = axes
         self.index = {axis: i for i, axis in enumerate(axes)}
         self.links = [AxisLink(axis) for axis in axes]
         self._cond = threading.Condition()
+        # sent at once; in lockstep (virtual time) never dropped, since the controller waits
+        # for the answer to every frame; in real time a frame that cannot go now is stale
+        congestion = (zenoh.CongestionControl.BLOCK if lockstep
+                      else zenoh.CongestionControl.DROP)
         self._setpoint = [session.declare_publisher(keys.drive_setpoint_key(robot_id, a),
-                                                    express=True) for a in axes]
+                                                    express=True, congestion_control=congestion)
+                          for a in axes]
         self._control = [session.declare_publisher(keys.drive_control_key(robot_id, a),
-                                                   express=True) for a in axes]
+                                                   express=True, congestion_control=congestion)
+                         for a in axes]
         self._control_seq = 0
         self._subscribers = [
             session.declare_subscriber(keys.drives_actual_wildcard(robot_id), self._on_actual),
@@ -73,6 +81,8 @@ class DriveLink:
         with self._cond:
             link.actual = actual
             link.received = time.monotonic()
+            if actual.reason == codecs.ActualReason.FRAME:
+                link.frame_seq = actual.seq
             link.alive = True
             self._cond.notify_all()
 
@@ -111,12 +121,18 @@ class DriveLink:
         deadline = time.monotonic() + timeout
         with self._cond:
             while True:
-                if all(lk.actual is not None and lk.actual.seq == seq
-                       and lk.actual.reason == codecs.ActualReason.FRAME for lk in self.links):
+                if all(lk.frame_seq == seq for lk in self.links):
                     return True
                 remaining = deadline - time.monotonic()
                 if remaining <= 0 or not self._cond.wait(remaining):
                     return False
+
+    def wait_control(self, seq: int, axes: list[int] | None, timeout: float) -> bool:
+        """Wait until ``axes`` (all by default) have applied control message ``seq``."""
+        chosen = [self.links[i] for i in (range(len(self.links)) if axes is None else axes)]
+        return self.wait_until(lambda _links: all(
+            lk.actual is not None and lk.actual.control_seq == seq for lk in chosen if lk.alive),
+            timeout)
 
     def wait_until(self, predicate: object, timeout: float) -> bool:
         """Wait until ``predicate(links)`` is true (re-checked on every actual)."""

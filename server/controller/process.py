@@ -8,6 +8,7 @@ Hosts the motion controller, the Zenoh API and the store of one robot. Publishes
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import gc
 import json
 import signal
@@ -63,7 +64,7 @@ class ControllerProcess:
                          detail={"interrupted_runs": interrupted})
         self._events = self.session.declare_publisher(keys.events_key(args.robot_id))
         self._state_pub = self.session.declare_publisher(keys.state_key(args.robot_id))
-        self.link = DriveLink(self.session, args.robot_id)
+        self.link = DriveLink(self.session, args.robot_id, lockstep=args.virtual_time)
         self.controller = Controller(params, cell, self.link, virtual_time=args.virtual_time,
                                      on_event=self.publish_event, robot_id=args.robot_id)
         self.api = ApiService(self.session, args.robot_id, self.controller, self.store, params,
@@ -133,6 +134,7 @@ def main(argv: list[str]) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
+    faulthandler.register(signal.SIGUSR1, all_threads=True)  # kill -USR1: where is it stuck
     try:
         return process.run()
     finally:

@@ -150,3 +150,18 @@ def choose(page: Any, label: str, option: str) -> None:
     field(page, label).click(no_wait_after=True)
     page.get_by_role("option", name=option, exact=True).filter(visible=True).first.click(
         no_wait_after=True)
+
+
+def open_tab(page: Any, name: str, timeout: float = 45.0) -> None:
+    """Select the control panel tab ``name`` (clicks again if a busy page missed the click)."""
+    tab = page.get_by_role("tab", name=name, exact=True).first
+    deadline = time.monotonic() + timeout
+    while True:
+        tab.click(no_wait_after=True)
+        try:
+            page.wait_for_function("el => el.getAttribute('aria-selected') === 'true'",
+                                   arg=tab.element_handle(), timeout=5_000)
+            return
+        except Exception:
+            if time.monotonic() > deadline:
+                raise

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import HERE, choose, click, field, free_port, wait_for
+from conftest import HERE, choose, click, field, free_port, open_tab, wait_for
 from forged_client import ForgedClient
 
 from server.hmi.app import HmiApp, start_hmi
@@ -84,7 +84,7 @@ def _state(robot: Any) -> dict[str, Any]:
 
 
 def _login(page: Any, user: str, password: str) -> None:
-    page.get_by_role("tab", name="Login").click(no_wait_after=True)
+    open_tab(page, "Login")
     field(page, "User").fill(user)
     field(page, "Password").fill(password)
     click(page, "Log in")
@@ -110,7 +110,7 @@ def _operate(page: Any, robot: Any) -> None:
         with contextlib.suppress(pytest.fail.Exception):
             wait_for(lambda: _state(robot)["state"] == "standby", timeout=10.0,
                      what="standby")
-    page.get_by_role("tab", name="Jog").click(no_wait_after=True)
+    open_tab(page, "Jog")
 
 
 def _hold(page: Any, label: str) -> None:
@@ -224,7 +224,7 @@ def test_a_malformed_recipe_shows_its_line_and_changes_nothing(url: str, robot: 
     page = open_page(url)
     _login(page, *ENGINEER)
     before = robot.list_recipes()
-    page.get_by_role("tab", name="Recipes").click(no_wait_after=True)
+    open_tab(page, "Recipes")
     with page.expect_file_chooser() as chooser:
         click(page, "Upload recipe (YAML)")
     chooser.value.set_files(str(RECIPES / "hmi-broken.yaml"))
@@ -238,7 +238,7 @@ def test_a_malformed_recipe_shows_its_line_and_changes_nothing(url: str, robot: 
 def test_a_good_recipe_runs_with_progress_shown(url: str, robot: Any, open_page: Any) -> None:
     page = open_page(url)
     _operate(page, robot)
-    page.get_by_role("tab", name="Recipes").click(no_wait_after=True)
+    open_tab(page, "Recipes")
     with page.expect_file_chooser() as chooser:
         click(page, "Upload recipe (YAML)")
     chooser.value.set_files(str(RECIPES / "hmi-short.yaml"))
@@ -270,7 +270,7 @@ def test_a_point_taught_in_pcs_survives_a_restart(url: str, cell: DevCell, robot
                                                   hmi: HmiApp, open_page: Any) -> None:
     page = open_page(url)
     _operate(page, robot)
-    page.get_by_role("tab", name="Teach").click(no_wait_after=True)
+    open_tab(page, "Teach")
     field(page, "Point name").fill("wash_entry")
     choose(page, "Frame", "PCS")
     choose(page, "PCS", "washing")
@@ -287,7 +287,7 @@ def test_a_point_taught_in_pcs_survives_a_restart(url: str, cell: DevCell, robot
     cell.start()
     page.wait_for_selector('.ag-status[data-connected="true"]', timeout=60_000)
     page.reload()
-    page.get_by_role("tab", name="Teach").click(no_wait_after=True)
+    open_tab(page, "Teach")
     row = page.locator('tr[data-point="wash_entry"]')
     row.wait_for(timeout=30_000)
     assert "PCS washing" in row.inner_text()
