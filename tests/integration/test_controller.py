@@ -11,10 +11,10 @@ import time
 
 import numpy as np
 import pytest
+from cellproc import Cell, wait_for
 
 from agebot_core.params import DEFAULT_PARAMS as P
 from agebot_core.units import joints_to_display
-from cellproc import Cell, wait_for
 from server.client import Agebot, AgebotApiError
 
 TARGET = [1600.0, 10.0, 80.0, 5.0, 63.6387, 63.6387, 63.6387]
@@ -84,7 +84,7 @@ def test_killed_drive_stops_the_others_within_limits_and_reset_recovers(
         robot.wait_motion(moving["motion_id"], timeout=5.0)
     time.sleep(1.5)
     robot.call("trace/record", on=False)
-    header, rows = trace_array(robot.trace_csv())
+    _header, rows = trace_array(robot.trace_csv())
     alarms = robot.state()["alarms"]
     lost = [a for a in alarms if a["code"] == "drive_lost" and a["axis"] == "th2"]
     assert lost, alarms

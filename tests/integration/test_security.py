@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 import yaml
-
 from cellproc import Cell
+
 from server.bus import codecs, keys
 from server.client import Agebot, AgebotApiError
 
