@@ -156,13 +156,16 @@ def measure(url: str, robot: Any) -> dict[str, Any]:
     """Drive the HMI at ``url`` in chromium; ``robot`` is an API client that watches the cell."""
     from playwright.sync_api import sync_playwright
 
+    from server.hmi.devcell import niced_executable
+
     rec = _Recorder()
     sub = robot.subscribe_state(rec.on_state)
     try:
         with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+            browser = pw.chromium.launch(executable_path=niced_executable(CHROMIUM),
+                                         args=CHROMIUM_ARGS)
             try:
-                page = browser.new_page(viewport={"width": 1280, "height": 800})
+                page = browser.new_page(viewport={"width": 1024, "height": 720})
                 page.set_default_timeout(60_000)
                 page.on("websocket", lambda ws: ws.on("framereceived", rec.on_frame))
                 page.goto(url)

@@ -242,7 +242,8 @@ def test_ptp_flies_into_a_cp_segment_and_events_fire_once() -> None:
     # the PTP does not stop at the LIN's start: joint speed stays up around the hand-over
     hand = segs.index(1)
     assert np.abs(vel[hand]).max() > 0.05
-    assert np.all(np.diff(segs) >= 0)
+    running = [s for s in segs if s >= 0]
+    assert running == sorted(running)
 
 
 def test_progress_reports_segment_fraction_and_remaining_time() -> None:
@@ -311,7 +312,7 @@ def test_jog_stays_inside_the_joint_range_and_ramps_to_rest() -> None:
     (lambda: [Nurbs(((-1.0, 0.85, 2.5), (-1.0, 0.9, 2.6), (-1.1, 0.9, 2.7)),
                     knots=(0, 0, 0, 1, 1, 1), degree=2)],
      r"segment 0 \(NURBS\): control_points\[0\] = .* mm from the start"),
-    (lambda: [Ptp(tuple(X0), "PCS", Frame("w", (0.0, 0.0, 0.0)))],
+    (lambda: [Ptp(tuple(X0), "PCS", Frame("w", (-1.0, 0.0, 0.0)))],
      r"segment 0 \(PTP\): target X = .* is unreachable"),
 ])
 def test_bad_programs_are_refused_before_any_motion(program: object, message: str) -> None:

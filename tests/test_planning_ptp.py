@@ -36,7 +36,7 @@ signed7 = st.lists(st.floats(-1.0, 1.0), min_size=7, max_size=7)
 
 
 def _samples(traj: object, dt: float = DT) -> np.ndarray:
-    n = math.ceil(traj.duration / dt)  # type: ignore[attr-defined]
+    n = math.ceil(traj.duration / dt - 1e-6)  # type: ignore[attr-defined]
     times = np.minimum(np.arange(n + 1) * dt, traj.duration)  # type: ignore[attr-defined]
     return traj.sample(times)[0]  # type: ignore[attr-defined]
 

@@ -94,7 +94,7 @@ class CompositePath(GeometricPath):
     """A block of CP pieces joined by blends (or a single piece)."""
 
     def __init__(self, pieces: list[Piece], zones: list[float], segments: list[int],
-                 speeds: list[float]) -> None:
+                 speeds: list[float], names: dict[int, str] | None = None) -> None:
         """Chain ``pieces``; ``zones[k]`` [m] is the blend radius between piece k and k + 1.
 
         Args:
@@ -102,7 +102,9 @@ class CompositePath(GeometricPath):
             zones: ``len(pieces) - 1`` blend radii [m] (> 0).
             segments: program segment index of each piece.
             speeds: programmed TCP speed [m/s] of each piece.
+            names: how messages call each segment index (``segment 3 (LIN)``).
         """
+        self.names = names or {}
         assert len(zones) == len(pieces) - 1
         ells = [0.0]
         for k, z in enumerate(zones):
@@ -186,7 +188,7 @@ class CompositePath(GeometricPath):
     def describe(self, s: float) -> str:
         """``segment 3`` for messages."""
         seg, _ = self.segment_at(s)
-        return f"segment {seg}"
+        return self.names.get(seg, f"segment {seg}")
 
 
 __all__ = ["BlockItem", "CompositePath", "blend_coefficients"]

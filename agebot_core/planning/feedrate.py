@@ -37,6 +37,7 @@ from ruckig import (
     OutputParameter,
     Result,
     Ruckig,
+    RuckigError,
     Trajectory,
 )
 
@@ -711,7 +712,10 @@ class FeedrateGenerator:
         inp.max_jerk = [table.min_jerk.query1(i, n)]
         inp.duration_discretization = DurationDiscretization.Discrete
         traj = Trajectory(1)
-        res = Ruckig(1, self.dt).calculate(inp, traj)
+        try:
+            res = Ruckig(1, self.dt).calculate(inp, traj)
+        except RuckigError:
+            return False
         if res not in (Result.Working, Result.Finished):
             return False
         dur = traj.duration
@@ -753,22 +757,23 @@ class FeedrateGenerator:
             return self.status
         dt = self.dt
         s, v, a = self.s, self.v, self.a
-        if self._final is not None:
-            if self.stopping or self.override <= 0.0:
-                self._final = None
-            else:
-                return self._advance_final()
+        if self._final is not None:  # the landing is itself a stop: a stop or hold lets it end
+            return self._advance_final()
         n = self._n
         i = self._node(s)
-        acc = self._acc[i]
-        jerk = self._jerk[i]
+        lo = int(s * self._inv_ds)
+        lo = 0 if lo < 0 else (n if lo > n else lo)
+        hi = lo + 2 if lo + 2 < n else n
+        # the limits of the cells this cycle may touch (they change from node to node)
+        acc = self.table.min_acc.query1(lo, hi)
+        jerk = self._min_jerk(lo, hi)
         target = 0.0
         if not self.stopping:
             u = self._u[i]
             if i < n and self._u[i + 1] < u:
                 u = self._u[i + 1]
             target = self.override * u
-            if self.override > 0.0:  # near the end: hand over to an exact landing
+            if self.override > 1e-3:  # near the end: hand over to an exact landing
                 ap = a if a > 0.0 else 0.0
                 v0 = v + 0.5 * ap * ap / jerk
                 remaining = self._len - s - v * ap / jerk
@@ -791,7 +796,10 @@ class FeedrateGenerator:
         inp.target_velocity = [target]
         inp.max_acceleration = [acc]
         inp.max_jerk = [jerk]
-        res = self._otg.update(inp, self._out)
+        try:
+            res = self._otg.update(inp, self._out)
+        except RuckigError:  # pragma: no cover - degenerate limits
+            res = Result.Error
         if res in (Result.Working, Result.Finished):
             s1 = self._out.new_position[0]
             v1 = self._out.new_velocity[0]

@@ -228,9 +228,11 @@ class _Compiler:
     q: np.ndarray
     x: np.ndarray
     blocks: list[_Block] = field(default_factory=list)
+    names: dict[int, str] = field(default_factory=dict)
 
     def compile(self, segments: Sequence[Segment], offset: int = 0) -> list[_Block]:
         items = list(enumerate(segments, start=offset))
+        self.names = {i: f"segment {i} ({type(seg).__name__.upper()})" for i, seg in items}
         # IO markers between two blended CP segments stay inside the block, at the blend
         attached: dict[int, list[tuple[int, IoEvent]]] = {}
         kept: list[tuple[int, Segment]] = []
@@ -332,7 +334,7 @@ class _Compiler:
     def _emit_block(self, pieces: list[Piece], zones: list[float], seg_of: list[int],
                     speeds: list[float], elbow: int,
                     events: list[tuple[int, int, IoEvent]]) -> None:
-        path = CompositePath(pieces, zones, seg_of, speeds)
+        path = CompositePath(pieces, zones, seg_of, speeds, self.names)
         table = build_table(path, self.p, elbow, self.margins,
                             tcp_velocity_limit=self.tcp_velocity_limit)
         # an event fires in the middle of the blend after its piece
@@ -829,9 +831,18 @@ class Interpolator:
 
     def _step_jog(self) -> Setpoint:
         target = self._jog_target if self._jog_target is not None else np.zeros(7)
-        wanted = jog_velocity(self.q, self.qd, target * 1.0, self.p)
-        traj = plan_velocity(self.q, self.qd, self.qdd, wanted, self.p, "none")
-        self.q, self.qd, self.qdd = traj.at_time(self.dt)
+        wanted = jog_velocity(self.q, self.qd, target, self.p)
+        step = plan_velocity(self.q, self.qd, self.qdd, wanted, self.p, "none")
+        q1, v1, a1 = step.at_time(self.dt)
+        # an axis whose stop from the next state would leave its range brakes now instead
+        stop = plan_velocity(q1, v1, a1, np.zeros(7), self.p, "none")
+        end = stop.at_time(stop.duration)[0]
+        out = (end > self.p.max_position) | (end < self.p.min_position)
+        if np.any(out):
+            brake = plan_velocity(self.q, self.qd, self.qdd, np.zeros(7), self.p, "none")
+            bq, bv, ba = brake.at_time(self.dt)
+            q1, v1, a1 = np.where(out, bq, q1), np.where(out, bv, v1), np.where(out, ba, a1)
+        self.q, self.qd, self.qdd = q1, v1, a1
         if not np.any(target) and np.all(np.abs(self.qd) < 1e-9) and np.all(
                 np.abs(self.qdd) < 1e-9):
             self._hold()

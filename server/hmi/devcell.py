@@ -189,3 +189,27 @@ class DevHmi:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+def niced_executable(executable: str, niceness: int = 10) -> str:
+    """Path of a wrapper that runs ``executable`` at a lower CPU priority.
+
+    The tests and the benchmark run a software-rendered chromium next to the cell on a small
+    machine: the browser may take a whole core while the robot moves, and must not starve the
+    drive processes (which would then miss their setpoints).
+    """
+    import shutil
+    import tempfile
+
+    if shutil.which("nice") is None:
+        return executable
+    folder = Path(tempfile.gettempdir()) / f"agebot-niced-{os.getuid()}"
+    folder.mkdir(exist_ok=True)
+    wrapper = folder / f"{Path(executable).name}-nice{niceness}"
+    text = f'#!/bin/sh\nexec nice -n {int(niceness)} "{executable}" "$@"\n'
+    if not wrapper.exists() or wrapper.read_text() != text:
+        tmp = wrapper.with_suffix(".tmp")
+        tmp.write_text(text)
+        tmp.chmod(0o755)
+        tmp.replace(wrapper)
+    return str(wrapper)

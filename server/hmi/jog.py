@@ -85,6 +85,11 @@ class JogWorker:
                                         name=f"hmi-jog-{ctx.session.client_id}")
         self._thread.start()
 
+    @property
+    def last_hold(self) -> float:
+        """Monotonic time of the last hold message [s]."""
+        return self._last_hold
+
     def hold(self, axis: str, velocity: float, frame: str, pcs: str | None) -> None:
         """A hold message arrived: start the jog, or keep it alive."""
         with self._cv:
@@ -130,6 +135,7 @@ class JogWorker:
             return cmd
 
     def _refused(self, exc: Exception) -> None:
+        self._log(f"refused: {reason(exc)[:120]}")
         now = time.monotonic()
         if now - self._last_refusal > 1.0:
             self._last_refusal = now
@@ -413,7 +419,8 @@ class JogPanel(Panel):
                                           visible=False)
         self.speed = gui.add_slider("Jog speed [%]", 1, 100, 1, 20,
                                     hint="Fraction of each axis' jog velocity")
-        self.limit = gui.add_markdown("Manual mode: the TCP is limited to **250 mm/s**.")
+        self.limit = gui.add_html('<div class="ag-limit">manual mode: TCP limited to 250 mm/s'
+                                  "</div>")
         self.readout = gui.add_html(readout_html(None, "ACS", None, ctx))
         self.buttons: list[tuple[viser.GuiButtonHandle, viser.GuiButtonHandle]] = []
         for i in range(7):
@@ -490,9 +497,10 @@ class JogPanel(Panel):
         self.gizmo.update(state)
         self.ctx.set(self.gizmo_text, "content", esc(self.gizmo.message))
         if state is not None:
-            limit = "250 mm/s" if state.get("mode", "manual") == "manual" else "CP limits"
+            mode = str(state.get("mode", "manual"))
+            limit = "TCP limited to 250 mm/s" if mode == "manual" else "TCP at the CP limits"
             self.ctx.set(self.limit, "content",
-                         f"{state.get('mode', '?')} mode: the TCP is limited to **{limit}**.")
+                         f'<div class="ag-limit">{esc(mode)} mode: {limit}</div>')
 
     def close(self) -> None:
         """Stop any jog of this browser now."""

@@ -22,8 +22,8 @@ def status_html(state: dict[str, Any] | None, link_error: str, session_text: str
     if state is None or link_error:
         msg = link_error or "waiting for the first state publication"
         return (f'<div class="ag-status ag-offline" data-connected="false">'
-                f'<b>no connection to the controller</b><br><small>{esc(msg)} - '
-                f'retrying</small><br><small>you: {esc(session_text)}</small></div>')
+                f'<b>no connection to the controller</b><div class="ag-line">{esc(msg)} - '
+                f'retrying</div><div class="ag-alarm-box">you: {esc(session_text)}</div></div>')
     st = str(state.get("state", "?"))
     mode = str(state.get("mode", "?"))
     estop = bool(state.get("estop"))
@@ -50,9 +50,9 @@ def status_html(state: dict[str, Any] | None, link_error: str, session_text: str
     rows = "".join(
         f'<li data-code="{esc(a.get("code", ""))}"><b>{esc(_clock(a.get("t")))}</b> '
         f'{esc(a.get("axis") or "")} {esc(a.get("code", ""))}: {esc(a.get("text", ""))}</li>'
-        for a in alarms[-6:])
-    alarm_html = (f'<ul class="ag-alarms">{rows}</ul>' if alarms
-                  else '<div class="ag-noalarm">no active alarms</div>')
+        for a in reversed(alarms[-20:]))
+    alarm_html = ('<div class="ag-alarm-box">' + (f'<ul class="ag-alarms">{rows}</ul>' if alarms
+                  else '<div class="ag-noalarm">no active alarms</div>') + "</div>")
     return (f'<div class="ag-status" data-connected="true" data-state="{esc(st)}" '
             f'data-estop="{str(estop).lower()}" data-enabled="{str(enabled).lower()}" '
             f'data-holder="{esc(holder or "")}" data-alarms="{len(alarms)}">'

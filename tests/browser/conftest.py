@@ -45,15 +45,19 @@ def free_port() -> int:
 
 
 def wait_for(predicate: Callable[[], Any], timeout: float = 10.0, period: float = 0.02,
-             what: str = "condition") -> Any:
-    """Poll ``predicate`` until it returns a truthy value; fail the test after ``timeout``."""
+             what: str | Callable[[], str] = "condition") -> Any:
+    """Poll ``predicate`` until it returns a truthy value; fail the test after ``timeout``.
+
+    ``what`` names the condition in the failure (a callable is asked at failure time).
+    """
     deadline = time.monotonic() + timeout
     while True:
         value = predicate()
         if value:
             return value
         if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout} s waiting for {what}")
+            text = what() if callable(what) else what
+            pytest.fail(f"timed out after {timeout} s waiting for {text}")
         time.sleep(period)
 
 
@@ -71,8 +75,10 @@ def browser() -> Iterator[Any]:
         pytest.skip(f"{CHROMIUM} is not installed (apt-get install chromium)")
     from playwright.sync_api import sync_playwright
 
+    from server.hmi.devcell import niced_executable
+
     with sync_playwright() as pw:
-        b = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        b = pw.chromium.launch(executable_path=niced_executable(CHROMIUM), args=CHROMIUM_ARGS)
         yield b
         b.close()
 
@@ -87,7 +93,7 @@ def open_page(browser: Any, request: pytest.FixtureRequest) -> Iterator[Callable
     pages: list[Any] = []
 
     def open_(url: str, wait_status: bool = True) -> Any:
-        ctx = browser.new_context(viewport={"width": 1100, "height": 760})
+        ctx = browser.new_context(viewport={"width": 1024, "height": 720})
         contexts.append(ctx)
         page = ctx.new_page()
         page.set_default_timeout(45_000)

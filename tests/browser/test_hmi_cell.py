@@ -8,6 +8,7 @@ enabled or not, with no jog and no lease held. The store holds an engineer ``eng
 from __future__ import annotations
 
 import contextlib
+import functools
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -113,9 +114,23 @@ def _operate(page: Any, robot: Any) -> None:
     open_tab(page, "Jog")
 
 
-def _hold(page: Any, label: str) -> None:
-    page.get_by_role("button", name=label, exact=True).hover()
-    page.mouse.down()
+def _hold(page: Any, label: str, hmi: HmiApp) -> None:
+    """Press and keep pressing ``label``; make sure the HMI received the press."""
+    button = page.get_by_role("button", name=label, exact=True)
+
+    def pressed_since(t: float) -> bool:
+        return any(ui.jog.worker.last_hold > t for ui in list(hmi.clients.values()))
+
+    for _ in range(3):
+        button.hover()
+        t = time.monotonic()
+        page.mouse.down()
+        with contextlib.suppress(pytest.fail.Exception):
+            wait_for(functools.partial(pressed_since, t), timeout=5.0,
+                     what="the press to reach the HMI")
+            return
+        page.mouse.up()
+    pytest.fail(f"pressing {label!r} never reached the HMI")
 
 
 def _release(page: Any, hmi: HmiApp) -> None:
@@ -124,6 +139,22 @@ def _release(page: Any, hmi: HmiApp) -> None:
     page.mouse.up()
     wait_for(lambda: any(ui.jog.worker.released_at > t for ui in list(hmi.clients.values())),
              timeout=20.0, what="the HMI to see the release")
+
+
+def _diag(hmi: HmiApp, robot: Any) -> str:
+    """What the HMI sent and what the cell says, for failure messages."""
+    sent = [(round(t - time.monotonic(), 2), w) for ui in list(hmi.clients.values())
+            for t, w in ui.jog.worker.sent[-8:]]
+    with contextlib.suppress(Exception):
+        s = robot.state()
+        return (f"HMI sent {sent}; cell {s['state']}, program {s['program']}, "
+                f"alarms {s['alarms'][-3:]}")
+    return f"HMI sent {sent}; cell does not answer"
+
+
+def _jogging(robot: Any) -> bool:
+    s = _state(robot)
+    return s["program"]["kind"] == "jog" and abs(s["joint_velocities"][0]) > 1.0
 
 
 def _standing(robot: Any) -> bool:
@@ -149,8 +180,9 @@ def test_hold_d1_plus_moves_the_belt_axis_and_release_stops_it(url: str, robot: 
     page = open_page(url)
     _operate(page, robot)
     start = _state(robot)["joints"][0]
-    _hold(page, "d1 +")
-    wait_for(lambda: _state(robot)["joints"][0] > start + 5.0, timeout=10.0, what="d1 to move")
+    _hold(page, "d1 +", hmi)
+    wait_for(lambda: _state(robot)["joints"][0] > start + 5.0, timeout=10.0,
+             what=lambda: f"d1 to move ({_diag(hmi, robot)})")
     assert _state(robot)["program"]["kind"] == "jog"
     _release(page, hmi)
     wait_for(lambda: _standing(robot), timeout=5.0, what="the robot to stand")
@@ -164,9 +196,9 @@ def test_closing_the_tab_mid_jog_stops_the_robot(url: str, robot: Any, hmi: HmiA
                                                  open_page: Any) -> None:
     page = open_page(url)
     _operate(page, robot)
-    _hold(page, "d1 -")
-    wait_for(lambda: _state(robot)["program"]["kind"] == "jog" and
-             abs(_state(robot)["joint_velocities"][0]) > 1.0, timeout=10.0, what="the jog")
+    _hold(page, "d1 -", hmi)
+    wait_for(lambda: _jogging(robot), timeout=10.0,
+             what=lambda: f"the jog ({_diag(hmi, robot)})")
     page.close()
     wait_for(lambda: _standing(robot), timeout=5.0, what="the robot to stop")
     wait_for(lambda: _no_holder(robot), timeout=5.0, what="the lease to be given back")
@@ -198,9 +230,9 @@ def test_estop_stops_the_robot_and_latches_until_reset(url: str, robot: Any, hmi
                                                        open_page: Any) -> None:
     page = open_page(url)
     _operate(page, robot)
-    _hold(page, "d1 +")
-    wait_for(lambda: abs(_state(robot)["joint_velocities"][0]) > 1.0, timeout=10.0,
-             what="the jog")
+    _hold(page, "d1 +", hmi)
+    wait_for(lambda: _jogging(robot), timeout=10.0,
+             what=lambda: f"the jog ({_diag(hmi, robot)})")
     # E-STOP works from any browser and any role: a viewer's pendant presses it mid-jog
     other = open_page(url)
     click(other, "E-STOP")
