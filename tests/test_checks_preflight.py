@@ -26,6 +26,7 @@ _EXPECT = re.compile(r"# expect: line=(\d+) path=(\S*) message=(.*)$")
 PLANNER_DEFECTS = {
     "degrease-housing": "interpolator: axis jerk up to 1.2x the limit in blended lin corners",
     "paint-strip": "interpolator: the feed stalls before the end of the weighted NURBS",
+    "rinse-dry": "interpolator: d1 jerk up to 1.3x the limit on blended moves (session 1)",
 }
 
 

@@ -61,6 +61,17 @@ def robot(cell: Cell):
     r.close()
 
 
+def ready(robot: Agebot) -> None:
+    """Hold control and have the robot in standby (after whatever the last test left)."""
+    robot.acquire()
+    state = robot.state()["state"]
+    if state in ("estop", "error_stop"):
+        robot.reset()
+    if robot.state()["state"] == "disabled":
+        robot.enable()
+    assert robot.state()["state"] == "standby"
+
+
 def raw(robot: Agebot, verb: str, payload: bytes) -> dict:
     """A query with a hand-made payload (bad JSON, NaN), bypassing the client's checks."""
     for reply in robot.session.get(keys.api_key(robot.robot_id, verb), payload=payload,
@@ -118,7 +129,10 @@ def test_motion_needs_the_lease_and_names_the_holder(cell: Cell, robot: Agebot) 
 
 def test_enable_jog_and_release_stop(robot: Agebot) -> None:
     robot.acquire()
-    validate(robot.enable(), "enable")
+    if robot.state()["state"] in ("estop", "error_stop"):
+        robot.reset()
+    if robot.state()["state"] == "disabled":
+        validate(robot.enable(), "enable")
     start = robot.state()["joints"][0]
     with robot.jog("d1", 1.0):
         time.sleep(0.6)
@@ -132,9 +146,7 @@ def test_enable_jog_and_release_stop(robot: Agebot) -> None:
 
 
 def test_unrenewed_jog_stops_within_200_ms_plus_stop_time(robot: Agebot) -> None:
-    robot.acquire()
-    if robot.state()["state"] == "disabled":
-        robot.enable()
+    ready(robot)
     robot.jog_renew("d1", 1.0)  # one message, never renewed
     t0 = time.monotonic()
     assert wait_for(lambda: robot.state()["state"] == "standby", 3.0)
@@ -179,9 +191,7 @@ def test_points_save_list_rename_delete(robot: Agebot) -> None:
 
 def test_estop_latches_until_reset_and_is_accepted_from_anyone(cell: Cell,
                                                                 robot: Agebot) -> None:
-    robot.acquire()
-    if robot.state()["state"] == "disabled":
-        robot.enable()
+    ready(robot)
     bystander = cell.client("bystander")
     try:
         validate(bystander.estop(), "estop")
@@ -212,11 +222,7 @@ while True:
 
 
 def test_script_that_dies_while_jogging_leaves_robot_stopped(cell: Cell, robot: Agebot) -> None:
-    robot.acquire()
-    if robot.state()["state"] != "standby":
-        if robot.state()["state"] in ("estop", "error_stop"):
-            robot.reset()
-        robot.enable()
+    ready(robot)
     robot.release()
     script = subprocess.Popen([sys.executable, "-c", SCRIPT, cell.endpoint, cell.robot_id],
                               cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
