@@ -187,27 +187,47 @@ def measure(url: str, robot: Any) -> dict[str, Any]:
         sub.close()
 
 
+def _press(page: Any, robot: Any, rec: _Recorder, hold: float
+           ) -> tuple[float, float, float, float] | None:
+    """One press of ``d1 +/-`` for ``hold`` s: monotonic times of the press, the first motion,
+    the release and the standstill; None if the cell did not move (it was not ready)."""
+    if robot.state()["state"] != "standby":
+        _enable(page, robot)
+    d1 = robot.state()["joints"][0]
+    label = "d1 +" if d1 < 3000.0 else "d1 -"
+    page.get_by_role("button", name=label, exact=True).hover()
+    page.wait_for_timeout(300)
+    t0 = time.monotonic()
+    page.mouse.down()
+    try:
+        moved = _wait(lambda: rec.first_state_after(t0, moving=True), 10.0, "motion", page)
+    except TimeoutError:
+        page.mouse.up()
+        return None
+    page.wait_for_timeout(max(0.0, hold - (time.monotonic() - t0)) * 1e3)
+    t_up = time.monotonic()
+    page.mouse.up()
+    stopped = _wait(lambda: rec.first_state_after(t_up, moving=False), 10.0, "stop", page)
+    return t0, moved, t_up, stopped
+
+
 def _presses(page: Any, robot: Any, rec: _Recorder) -> dict[str, Any]:
     latencies: list[float] = []
     browser_latencies: list[float] = []
     stops: list[float] = []
     rate = state_rate = float("nan")
-    for k in range(PRESSES + 1):
-        d1 = robot.state()["joints"][0]
-        label = "d1 +" if d1 < 3000.0 else "d1 -"
-        page.get_by_role("button", name=label, exact=True).hover()
-        page.wait_for_timeout(300)
-        t0 = time.monotonic()
-        page.mouse.down()
-        moved = _wait(lambda t0=t0: rec.first_state_after(t0, moving=True), 10.0, "motion",
-                      page)
-        hold = HOLD_S if k == 0 else 0.5
-        page.wait_for_timeout(max(0.0, hold - (time.monotonic() - t0)) * 1e3)
-        t_up = time.monotonic()
-        page.mouse.up()
-        stopped = _wait(lambda t=t_up: rec.first_state_after(t, moving=False), 10.0, "stop",
-                        page)
-        seen = rec.first_frame_move_after(t0)
+    retries = 0
+    k = 0
+    while k <= PRESSES:
+        timing = _press(page, robot, rec, HOLD_S if k == 0 else 0.5)
+        if timing is None:
+            # the cell dropped out of standby (e.g. a drive missed its setpoints on this busy
+            # machine): re-enable and press again; the row reports how often
+            retries += 1
+            if retries > 5:
+                raise TimeoutError("hmi bench: the cell does not jog (5 attempts)")
+            continue
+        t0, moved, t_up, stopped = timing
         if k == 0:
             # update rate over the steady part of the hold (after the start-up ramp)
             lo, hi = t0 + 0.8, t_up
@@ -216,18 +236,20 @@ def _presses(page: Any, robot: Any, rec: _Recorder) -> dict[str, Any]:
                 ns = sum(1 for t, _, _ in rec.states if lo <= t < hi)
             rate = n / (hi - lo)
             state_rate = ns / (hi - lo)
-            continue
-        latencies.append((moved - t0) * 1e3)
-        stops.append((stopped - t_up) * 1e3)
-        if seen is not None:
-            browser_latencies.append((seen - t0) * 1e3)
+        else:
+            latencies.append((moved - t0) * 1e3)
+            stops.append((stopped - t_up) * 1e3)
+            seen = rec.first_frame_move_after(t0)
+            if seen is not None:
+                browser_latencies.append((seen - t0) * 1e3)
+        k += 1
         page.wait_for_timeout(300)
     return {
         "rate": rate, "state_rate": state_rate, "latency_ms": statistics.median(latencies),
         "latency_max_ms": max(latencies),
         "browser_latency_ms": statistics.median(browser_latencies) if browser_latencies
         else float("nan"),
-        "stop_ms": statistics.median(stops), "stop_max_ms": max(stops),
+        "stop_ms": statistics.median(stops), "stop_max_ms": max(stops), "retries": retries,
     }
 
 
@@ -252,5 +274,6 @@ def run() -> list[dict[str, Any]]:
         "stop_latency_ms": round(m["stop_ms"], 1),
         "stop_latency_max_ms": round(m["stop_max_ms"], 1),
         "state_rate_hz": round(m["state_rate"], 1), "presses": PRESSES,
+        "cell_not_ready_retries": m["retries"],
         "target": ">= 30 updates/s, jog latency <= 100 ms",
     }]

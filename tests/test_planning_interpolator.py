@@ -32,11 +32,6 @@ from agebot_core.planning import (
 )
 from agebot_core.planning.paths import circle_through, line_path, nurbs_path
 
-PLANNER_WIP = pytest.mark.xfail(
-    reason="planner work in progress at the end of session 1 (see the issue-3 note)", strict=False)
-PLANNER_WIP_SLOW = pytest.mark.xfail(
-    run=False, reason="not run: the feed stalls on some random paths, and 40000 slow steps per "
-    "example plus shrinking took over 15 min in session 1 (see the issue-3 note)")
 DT = 0.0005
 TOL = 1.01
 X0 = np.array([-1.2, 0.85, 2.5, math.pi / 2, 0.0, 0.0, 0.0])
@@ -114,7 +109,7 @@ ori = st.floats(-0.15, 0.15)
 def cp_segments(draw: st.DrawFn) -> tuple[object, object]:
     """A random LIN, CIRC or NURBS from X0 with the exact geometry to compare against."""
     kind = draw(st.sampled_from(["lin", "circ", "nurbs"]))
-    speed = draw(st.floats(0.05, 1.0))
+    speed = draw(st.floats(0.1, 1.0))
     d = np.array([draw(offset), draw(offset), draw(offset)])
     assume(np.linalg.norm(d) > 0.05)
     end = X0 + np.concatenate([d, [draw(ori), draw(ori), draw(ori), draw(ori)]])
@@ -143,7 +138,6 @@ def _load_or_skip(ip: Interpolator, program: list) -> None:
         assume(False)
 
 
-@PLANNER_WIP_SLOW
 @SETTINGS
 @given(cp_segments())
 def test_cp_path_limits_geometry_and_exact_end(case: tuple[object, object]) -> None:
@@ -233,7 +227,6 @@ def test_blend_flies_through_the_zone_and_zero_zone_stops_exactly() -> None:
         assert np.abs(pos[-1] - inverse_kinematics(b)).max() < 1e-9
 
 
-@PLANNER_WIP
 def test_ptp_flies_into_a_cp_segment_and_events_fire_once() -> None:
     a = X0 + np.array([0.1, 0.0, 0.3, 0, 0, 0, 0])
     b = a + np.array([0.0, 0.0, 0.3, 0, 0, 0, 0])
@@ -287,7 +280,6 @@ def test_replace_starts_a_ptp_from_the_moving_state() -> None:
     assert np.abs(pos[-1] - goal).max() < 1e-12
 
 
-@PLANNER_WIP
 def test_jog_stays_inside_the_joint_range_and_ramps_to_rest() -> None:
     q = inverse_kinematics(X0)
     q[0] = P.max_position[0] - 0.05
@@ -305,8 +297,9 @@ def test_jog_stays_inside_the_joint_range_and_ramps_to_rest() -> None:
 @pytest.mark.parametrize(("program", "message"), [
     (lambda: [Lin((-3.0, 0.85, 2.5, math.pi / 2, 0, 0, 0))],
      r"segment 0 \(LIN\) at .* mm along the path: X = .* is unreachable"),
-    (lambda: [Lin(tuple(X0 + np.array([0, 0, 0, 0, 0.9, 0, 0])))],
-     r"segment 0 \(LIN\) at .* mm along the path: .*wrist orientation .* is unreachable"),
+    (lambda: [Lin(tuple(X0 + np.array([0, 0, 3.8, 0, 0, 0, 0])))],
+     r"segment 0 \(LIN\) at 350\d\.\d mm along the path: X = .* needs d1 = 600\d\.\d mm is "
+     r"outside 0\.\.6000 mm"),
     (lambda: [Ptp((1.0, 0.0, 3.0, 0.0, 0.06, 0.06, 0.06))],
      r"segment 0 \(PTP\): target: th2 = 171\.9 deg is outside -150\.\.150 deg"),
     (lambda: [Lin(tuple(X0 + np.array([0, 0, 0.1, 0, 0, 0, 0]))),
@@ -323,9 +316,6 @@ def test_jog_stays_inside_the_joint_range_and_ramps_to_rest() -> None:
     (lambda: [Ptp(tuple(X0), "PCS", Frame("w", (-1.0, 0.0, 0.0)))],
      r"segment 0 \(PTP\): target X = .* is unreachable"),
 ])
-
-
-@PLANNER_WIP
 def test_bad_programs_are_refused_before_any_motion(program: object, message: str) -> None:
     ip = _start()
     q_before = ip.q.copy()

@@ -1,25 +1,33 @@
 """Feedrate control: the time law ``s(t)`` of a CP path under path and axis limits.
 
 Planning (once per block of blended CP segments, :func:`build_table`) samples the path on a
-fine grid (about 1 mm), solves the IK of every grid pose in one batch (keeping the start's
-elbow branch) and differentiates ``theta(s)`` numerically. From ``theta', theta'', theta'''``
-and the TCP derivatives it derives, per grid node:
+fine grid (1 mm; finer for turns tighter than 20 grid steps), solves the IK of every grid pose
+in one batch (keeping the start's elbow branch) and takes the derivatives of X, theta and the
+TCP position at the nodes by differences over 20 µm. Every joint and the TCP arc length sigma
+are "coordinates" y(s) with y', y'', y''' known per node; their rates are
+``y' v``, ``y'' v^2 + y' a`` and ``y''' v^3 + 3 y'' v a + y' j`` for the path speed v,
+acceleration a and jerk j. The plan gives the path constant-per-node limits:
 
-- ``vel_lim`` U(s): the highest path speed [m/s of parameter] for the programmed TCP speed,
-  the TCP normal acceleration, every axis's velocity, a share of every axis's acceleration
-  (``theta'' v^2``) and of its jerk (``theta''' v^3``);
-- ``acc_lim`` A(s) and ``jerk_lim`` J(s): what is left of the TCP and axis limits for the path
-  acceleration and jerk at that speed;
-- ``brake`` B(s): the look-ahead envelope. From the state ``(s, v, a = 0)`` with ``v <= B(s)``
-  the path can still decelerate, jerk-limited, under U everywhere ahead and stop at the end.
-  It is the acceleration-limited backward envelope shifted by ``v A/J`` (the jerk phases).
+- ``acc_lim`` A(s) and ``jerk_lim`` J(s): a share of every coordinate's acceleration and jerk
+  limit (``A |y'| <= share * a_max``), lowered in tight turns where the speed-dependent terms
+  need the room, and walked backwards so that the acceleration can always come down in time;
+  the share with the shortest estimated time is kept;
+- ``vel_lim`` U(s): the highest speed at which, with ``|a| <= A`` and ``|j| <= J``, every
+  coordinate stays within its velocity, acceleration and jerk limits (``y'' v^2`` and
+  ``y''' v^3 + 3 y'' v A`` take the rest), plus the programmed TCP speed, the TCP normal
+  acceleration and the turning rate;
+- ``brake`` B(s): the look-ahead envelope. From ``(s, v <= B(s), a = 0)`` a time-optimal
+  jerk-limited brake (with the lowest A and J on its way) reaches every U ahead in time and
+  stops at the end. It is exact for that brake model (closed-form brake distances, on a
+  4x coarser grid with cell minima, refined conservatively; the end exactly).
 
-At run time :class:`FeedrateGenerator` advances ``(s, v, a)`` once per cycle (0.5 ms): a 1-DoF
-ruckig velocity step towards ``override * U(s)`` (or 0 for a stop) is taken when the state it
-leads to stays inside the envelope; otherwise the largest jerk that keeps the state inside is
-found by bisection. The last stretch to the end is a 1-DoF ruckig position move that lands
-exactly on ``(length, 0, 0)``. Override and stop therefore act at any cycle, with the jerk
-limited, and never push the path state outside its limits.
+Run time (:class:`FeedrateGenerator`, once per 0.5 ms cycle): a 1-DoF ruckig velocity step
+towards ``override * U(s)`` (0 for a stop) is taken if the state it leads to is *safe*: ramping
+its acceleration to zero (or ending its deceleration at once) lands under B and U, and never
+needs the path to run backwards. Otherwise the largest constant jerk that keeps the state safe
+is found by bisection. Near the end a 1-DoF ruckig position move lands exactly on
+``(length, 0, 0)``. Override, pause and stop therefore act at any cycle, jerk-limited, and never
+push an axis past a limit.
 """
 
 from __future__ import annotations
@@ -464,28 +472,37 @@ def build_table(path: GeometricPath, p: RobotParams = DEFAULT_PARAMS, elbow: int
     from agebot_core.planning.paths import ORIENTATION_RADIUS
 
     length = float(path.length)
-    n = int(min(max(16, math.ceil(length / ds_target)), MAX_NODES))
-    ds = length / n
-    s = np.arange(n + 1) * ds
-    s[-1] = length
-    x, tcp = path.evaluate(s)
-    q, status = inverse_kinematics_codes(x, p, elbow)
-    bad = np.flatnonzero(status)
-    if bad.size:
-        k = int(bad[0])
-        raise PlanningError(_describe_failure(path, float(s[k]), x[k], p, elbow,
-                                              int(status[k])))
-    jump = np.abs(np.diff(q, axis=0)).max(axis=1)
-    if jump.max() > max(0.05, 200 * ds):
-        k = int(np.argmax(jump))
-        raise PlanningError(f"{path.describe(float(s[k]))} at {s[k] * 1e3:.1f} mm along the "
-                            "path: the joints jump by "
-                            f"{math.degrees(jump[k]):.1f} deg between two points "
-                            f"{ds * 1e3:.2f} mm apart (the path crosses a singularity)")
-    x1, x2, q1, q2, t1, t2 = _fine_derivatives(path, s, x, q, tcp, p, elbow)
-    # third derivatives from the grid; they jump at knots and blend ends, where the grid
-    # average would hide the larger side
-    q3 = np.gradient(q2, ds, axis=0)
+    ds_want = ds_target
+    for _ in range(2):  # a second pass on a finer grid for tight curves
+        n = int(min(max(16, math.ceil(length / ds_want)), MAX_NODES))
+        ds = length / n
+        s = np.arange(n + 1) * ds
+        s[-1] = length
+        x, tcp = path.evaluate(s)
+        q, status = inverse_kinematics_codes(x, p, elbow)
+        bad = np.flatnonzero(status)
+        if bad.size:
+            k = int(bad[0])
+            raise PlanningError(_describe_failure(path, float(s[k]), x[k], p, elbow,
+                                                  int(status[k])))
+        jump = np.abs(np.diff(q, axis=0)).max(axis=1)
+        if jump.max() > max(0.05, 200 * ds):
+            k = int(np.argmax(jump))
+            raise PlanningError(f"{path.describe(float(s[k]))} at {s[k] * 1e3:.1f} mm along "
+                                "the path: the joints jump by "
+                                f"{math.degrees(jump[k]):.1f} deg between two points "
+                                f"{ds * 1e3:.2f} mm apart (the path crosses a singularity)")
+        x1, x2, q1, q2, t1, t2 = _fine_derivatives(path, s, x, q, tcp, p, elbow)
+        # the grid must resolve the tightest turn of the TCP path (radius >= 20 steps)
+        q3 = np.gradient(q2, ds, axis=0)
+        kappa = float(np.max(np.linalg.norm(t2, axis=1)))
+        finer = 0.05 / max(kappa, 1e-9)
+        if finer >= 0.7 * ds or n >= MAX_NODES:
+            break
+        ds_want = max(finer, 5e-5)
+    # third derivatives jump at knots and blend ends, and peak between nodes in tight turns:
+    # a margin on top of the grid values
+    q3 = q3 * 1.1
 
     m = margins
     v_tcp_cap = p.tcp_max_velocity if tcp_velocity_limit is None else min(
@@ -652,6 +669,21 @@ class FeedrateGenerator:
         i = int(s * self._inv_ds + 0.5)
         return 0 if i < 0 else (self._n if i > self._n else i)
 
+    def _ramp_jerk(self, s: float, v: float, a: float, jerk: float) -> float:
+        """Lowest jerk limit over the stretch a ramp of ``a`` to zero covers from ``s``."""
+        n = self._n
+        inv = self._inv_ds
+        i = int(s * inv)
+        i = 0 if i < 0 else (n if i > n else i)
+        aa = a if a >= 0.0 else -a
+        for _ in range(2):
+            t = aa / jerk
+            reach = (v + aa * t) * t if a >= 0.0 else v * t
+            i0 = int((s + reach) * inv) + 2
+            i0 = n if i0 > n else i0
+            jerk = self._min_jerk(i, i0)
+        return jerk
+
     def _safe(self, s: float, v: float, a: float, jerk: float) -> bool:
         """Can the state ``(s, v, a)`` still honour the envelope (B, U, no reversal)?
 
@@ -661,15 +693,8 @@ class FeedrateGenerator:
         limit on their way (``jerk`` is the local one, a first guess of the way's length).
         """
         n = self._n
-        inv = self._inv_ds
-        i = int(s * inv)
-        i = 0 if i < 0 else (n if i > n else i)
         aa = a if a >= 0.0 else -a
-        for _ in range(2):
-            t = aa / jerk
-            i0 = int((s + (v + aa * t) * t) * inv) + 2
-            i0 = n if i0 > n else i0
-            jerk = self._min_jerk(i, i0)
+        jerk = self._ramp_jerk(s, v, a, jerk)
         t = aa / jerk
         if a >= 0.0:
             v0 = v + 0.5 * a * t
@@ -764,9 +789,9 @@ class FeedrateGenerator:
         lo = int(s * self._inv_ds)
         lo = 0 if lo < 0 else (n if lo > n else lo)
         hi = lo + 2 if lo + 2 < n else n
-        # the limits of the cells this cycle may touch (they change from node to node)
+        # the limits of the cells this cycle and the next ramp may touch
         acc = self.table.min_acc.query1(lo, hi)
-        jerk = self._min_jerk(lo, hi)
+        jerk = self._ramp_jerk(s, v, a, self._min_jerk(lo, hi))
         target = 0.0
         if not self.stopping:
             u = self._u[i]

@@ -7,10 +7,19 @@ on this 2-core machine it keeps the loops on time beside busy neighbours, and un
 second is stopped for 50 ms, which is exactly the stall we measured with every cell process
 in ``SCHED_RR``). ``AGEBOT_SCHED=rr`` selects ``SCHED_RR`` anyway; ``AGEBOT_SCHED=normal``
 leaves everything as it is.
+
+Nice values only weigh threads against others of the same *autogroup* (one per session, on
+kernels with ``sched_autogroup_enabled``): between sessions the CPU is shared per group, so a
+browser or a build started from another terminal gets as much CPU as the whole cell, whatever
+its nice. Measured here with four busy loops in other sessions: the controller woke up to
+95 ms late (p99) and every drive tripped its setpoint watchdog within 10 s. So the cell's
+processes also raise the weight of their autogroup (``/proc/self/autogroup``), which brings
+that p99 under 1 ms.
 """
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import os
 
@@ -36,9 +45,29 @@ def make_realtime(priority: int = 10) -> str:
             pass
     try:
         os.setpriority(os.PRIO_PROCESS, 0, -20)
-        return "nice -20"
     except (AttributeError, OSError):
         return "normal"
+    return "nice -20" + _raise_autogroup()
+
+
+def _raise_autogroup(nice: int = -20) -> str:
+    """Give this process's autogroup the weight of ``nice``; returns a note for the logs."""
+    try:
+        with open("/proc/self/autogroup", "w") as f:
+            f.write(str(nice))
+    except OSError:  # no autogroups on this kernel, or not allowed
+        return ""
+    return f", autogroup nice {nice}"
+
+
+def make_background(niceness: int = 10) -> None:
+    """Lower the calling process to ``niceness`` (work that must not delay the loops).
+
+    For the cell's helpers that inherit the loops' priority: the recipe-check worker and the
+    HMI server. Lowering a priority is always allowed.
+    """
+    with contextlib.suppress(AttributeError, OSError):
+        os.setpriority(os.PRIO_PROCESS, 0, niceness)
 
 
 def quiet_gc() -> None:

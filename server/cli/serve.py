@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import gc
 import json
+import math
 import os
 import signal
 import subprocess
@@ -166,6 +167,12 @@ class Supervisor:
                 if child.alive():
                     raise ValueError(f"drive {axis} is running (pid {child.process.pid}); "  # type: ignore[union-attr]
                                      "only a dead drive is restarted")
+                position = request.get("position")
+                if position is not None:  # where the axis stood when its drive died
+                    if not isinstance(position, (int, float)) or not math.isfinite(position):
+                        raise ValueError(f"position = {position!r} must be a finite number")
+                    k = child.argv.index("--position")
+                    child.argv[k + 1] = repr(float(position))
                 child.start()
             reply: dict[str, Any] = {"ok": True, "axis": axis,
                                      "pid": child.process.pid}  # type: ignore[union-attr]

@@ -53,12 +53,13 @@ from server.controller.trace import TraceRecorder
 
 DT = 0.0005
 """Interpolation cycle [s] (2 kHz)."""
-FRAME_SAMPLES_RT = 4
-"""Samples per frame in real time (a frame every 2 ms)."""
+FRAME_SAMPLES_RT = 8
+"""Samples per frame in real time (a frame every 4 ms, the most DESIGN.md allows)."""
 FRAME_SAMPLES_VT = codecs.MAX_VIRTUAL_SAMPLES
 """Samples per frame in virtual time (32 ms: one lockstep round trip costs ~1.5 ms)."""
-LEAD_SAMPLES = 16
-"""Real time: how far the controller computes ahead of its own clock [samples]."""
+LEAD_SAMPLES = 24
+"""Real time: how far the controller computes ahead of its own clock [samples] (12 ms: a
+frame period plus 8 ms of slack for late wake-ups, on top of the drives' jitter buffer)."""
 ACTUAL_TIMEOUT_S = 0.1
 """Real time: a drive whose actuals stop for this long is lost [s]."""
 VIRTUAL_TIMEOUT_S = 2.0
@@ -69,6 +70,9 @@ STATE_PERIOD_S = 0.02
 """State publication period [s] (50 Hz)."""
 STANDSTILL = 1e-9
 """Commanded speed below which an axis counts as standing [m/s or rad/s]."""
+_HOLDING = (codecs.DriveState.OPERATION_ENABLED, codecs.DriveState.QUICK_STOP_ACTIVE,
+            codecs.DriveState.FAULT_REACTION_ACTIVE)
+"""Drive states in which the drive holds its axis on the command (powered)."""
 
 
 class CellState(StrEnum):
@@ -402,8 +406,23 @@ class Controller:
         else:
             self.cmd_vel = np.zeros(7)
             self.cmd_acc = np.zeros(7)
+            if self._follow_up():
+                self.cmd = self.act.copy()
         if self.trace is not None:
             self._trace_row()
+
+    def _follow_up(self) -> bool:
+        """Unpowered axes: the command follows the measured position (no jump at enable).
+
+        True while the cell is disabled or stopped and no drive holds its axis in position,
+        up to the moment the enable sequence sends Enable operation.
+        """
+        if self.state not in (CellState.DISABLED, CellState.ERROR_STOP, CellState.ESTOP):
+            return False
+        if self._enable_step is not None and self._enable_step[0] >= 2:
+            return False
+        return not any(lk.actual is not None and lk.actual.state in _HOLDING
+                       for lk in self.link.links)
 
     def _io_event(self, name: str, value: Any, segment: int) -> None:
         """An I/O marker passed: ``io`` markers carry ``"spray=on air=off"`` style outputs."""
@@ -462,9 +481,10 @@ class Controller:
                                      SCALAR)
         self.x_act = np.array([x, y, z, phi, *wrist])
         self.x_cmd = self._x_of(self.cmd)
+        now = time.monotonic()
         for lk in links:
             a = lk.actual
-            if a is None:
+            if a is None or lk.control_pending(now):
                 continue
             if a.state in (codecs.DriveState.FAULT, codecs.DriveState.FAULT_REACTION_ACTIVE) \
                     or a.fault != codecs.FaultCode.NONE:
@@ -526,7 +546,8 @@ class Controller:
         self.interp.estop()
         self._after_stop = None
         if self.motion is not None:
-            self._motion_finished("stopped", "stopped by an error stop or E-stop")
+            cause = self.alarms[-1].text if self.alarms else "an error stop or E-stop"
+            self._motion_finished("stopped", f"stopped by {cause}")
 
     # -- enable sequence --------------------------------------------------------------------
     def _begin_enable(self) -> Future[Any]:
@@ -554,7 +575,9 @@ class Controller:
         assert self._enable_step is not None
         step, wanted, deadline, future = self._enable_step
         states = [lk.actual.state if lk.actual else None for lk in self.link.links]
-        if all(s == wanted for s in states):
+        now = time.monotonic()
+        if all(s == wanted and not lk.control_pending(now)
+               for lk, s in zip(self.link.links, states, strict=True)):
             if step == 0:
                 self._control(codecs.CW_SWITCH_ON)
                 self._enable_step = (1, codecs.DriveState.SWITCHED_ON,

@@ -26,6 +26,20 @@ class AxisLink:
     decode_errors: int = 0
     frame_seq: int = -1
     """Seq of the last setpoint frame this drive answered (virtual time)."""
+    control_sent: int = 0
+    """Seq of the last control message sent to this drive."""
+    control_sent_at: float = 0.0
+    """Monotonic time that message was sent [s]."""
+
+    def control_pending(self, now: float, within: float = 0.25) -> bool:
+        """The drive has not yet echoed the control message sent less than ``within`` s ago.
+
+        Its reported state is then stale (a fault it had before a fault reset, say).
+        """
+        if self.actual is None or now - self.control_sent_at > within:
+            return False
+        behind = (self.control_sent - self.actual.control_seq) & 0xFFFFFFFF
+        return 0 < behind < 0x80000000
 
 
 class DriveLink:
@@ -112,7 +126,10 @@ class DriveLink:
         self._control_seq += 1
         msg = codecs.encode_control(codecs.ControlMessage(self._control_seq, controlword,
                                                           injection, value, clear))
+        now = time.monotonic()
         for i in range(len(self.axes)) if axes is None else axes:
+            self.links[i].control_sent = self._control_seq
+            self.links[i].control_sent_at = now
             self._control[i].put(msg)
         return self._control_seq
 

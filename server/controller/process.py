@@ -17,8 +17,10 @@ import threading
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import zenoh
 
+from agebot_core.units import joints_to_display
 from server.api.service import ApiService
 from server.bus import keys
 from server.bus.config import load_cell_config, load_robot_config
@@ -85,9 +87,18 @@ class ControllerProcess:
         self._events.put(json.dumps(event, allow_nan=False, default=float))
 
     def restart_drive(self, axis: str) -> dict[str, Any]:
-        """Ask the supervisor to restart a dead drive process."""
+        """Ask the supervisor to restart a dead drive process at the axis's last position.
+
+        A simulated drive has no absolute encoder to keep: it is restarted where its last
+        actual said the axis stood, so the robot does not jump.
+        """
+        request: dict[str, Any] = {"axis": axis}
+        i = self.controller.link.index[axis]
+        last = self.controller.link.links[i].actual
+        if last is not None:  # [mm or deg], as the drive's --position
+            request["position"] = float(joints_to_display(np.full(7, last.position))[i])
         for reply in self.session.get(keys.supervisor_key(self.args.robot_id, "restart"),
-                                      payload=json.dumps({"axis": axis}), timeout=5.0):
+                                      payload=json.dumps(request), timeout=5.0):
             if reply.ok is not None:
                 answer = json.loads(reply.ok.payload.to_bytes())
                 if not answer.get("ok"):

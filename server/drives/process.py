@@ -96,10 +96,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="lockstep with the controller, deterministic")
     ap.add_argument("--position", type=float, default=0.0,
                     help="initial position [mm or deg] (default 0)")
-    ap.add_argument("--period", type=float, default=2.0,
-                    help="real time: wake-up period of the play-out [ms] (default 2.0)")
-    ap.add_argument("--publish-every", type=int, default=4,
-                    help="real time: samples between two actuals (default 4 = 2 ms)")
+    ap.add_argument("--period", type=float, default=4.0,
+                    help="real time: wake-up period of the play-out [ms] (default 4.0)")
+    ap.add_argument("--publish-every", type=int, default=8,
+                    help="real time: samples between two actuals (default 8 = 4 ms)")
     ap.add_argument("--orphan-timeout", type=float, default=3.0,
                     help="seconds without a controller before exiting (default 3)")
     ap.add_argument("--startup-timeout", type=float, default=30.0,

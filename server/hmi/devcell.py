@@ -192,21 +192,28 @@ class DevHmi:
 
 
 def niced_executable(executable: str, niceness: int = 10) -> str:
-    """Path of a wrapper that runs ``executable`` at a lower CPU priority.
+    """Path of a wrapper that runs ``executable`` at a lower CPU priority, for good.
 
     The tests and the benchmark run a software-rendered chromium next to the cell on a small
-    machine: the browser may take a whole core while the robot moves, and must not starve the
-    drive processes (which would then miss their setpoints).
+    machine. Chromium raises its GPU process (where the software renderer runs) to nice -8 when
+    it may (as root), and would then starve the drive processes, which miss their setpoints.
+    The wrapper starts it at ``nice`` ``niceness`` and, with ``setpriv``, without the
+    capability to raise any priority again.
     """
     import shutil
     import tempfile
 
-    if shutil.which("nice") is None:
+    nice = shutil.which("nice")
+    if nice is None:
         return executable
+    command = f'"{nice}" -n {int(niceness)} "{executable}" "$@"'
+    setpriv = shutil.which("setpriv")
+    if setpriv is not None and os.geteuid() == 0:
+        command = f'"{setpriv}" --inh-caps=-sys_nice --bounding-set=-sys_nice {command}'
     folder = Path(tempfile.gettempdir()) / f"agebot-niced-{os.getuid()}"
     folder.mkdir(exist_ok=True)
     wrapper = folder / f"{Path(executable).name}-nice{niceness}"
-    text = f'#!/bin/sh\nexec nice -n {int(niceness)} "{executable}" "$@"\n'
+    text = f"#!/bin/sh\nexec {command}\n"
     if not wrapper.exists() or wrapper.read_text() != text:
         tmp = wrapper.with_suffix(".tmp")
         tmp.write_text(text)

@@ -83,7 +83,7 @@ ClientFactory = Callable[[str], CellClient]
 """``factory(name)`` opens a new client connection shown as ``name``; raises if it cannot."""
 
 
-def agebot_factory(connect: str, robot_id: str, timeout: float = 3.0, user: str | None = None,
+def agebot_factory(connect: str, robot_id: str, timeout: float = 10.0, user: str | None = None,
                    password: str | None = None) -> ClientFactory:
     """Factory of :class:`server.client.Agebot` connections to ``connect`` / ``robot_id``.
 

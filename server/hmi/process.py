@@ -13,6 +13,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
+from server.bus.realtime import make_background
 from server.hmi.app import run_hmi
 from server.hmi.link import agebot_factory
 
@@ -38,6 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Run the HMI until SIGINT or SIGTERM."""
     args = build_parser().parse_args(argv)
+    make_background()  # serve runs at nice -20 for its loops; the HMI must not compete
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="agebot hmi: %(levelname)s %(name)s: %(message)s")
     credentials: dict[str, Any] = {}

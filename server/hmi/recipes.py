@@ -8,15 +8,21 @@ from typing import Any
 
 import viser
 
-from server.hmi.ui import Ctx, Panel, esc, fmt, sync_options
+from server.hmi.ui import Ctx, Panel, esc, fmt, long_calls, sync_options
 
 NO_RECIPE = "(no recipes)"
 MAX_UPLOAD_BYTES = 256 * 1024
 """Largest recipe file the HMI forwards [bytes] (the cell caps recipes at 256 KiB)."""
 
 
-def check_html(check: dict[str, Any] | None, title: str = "") -> str:
-    """Check report: errors at their line and column, warnings, estimated cycle time."""
+def check_html(check: dict[str, Any] | None, title: str = "", stored: int | None = None) -> str:
+    """Check report: errors at their line and column, warnings, estimated cycle time.
+
+    Args:
+        check: the cell's check result (``ok``, ``errors``, ``warnings``, ``cycle_time_s``...).
+        title: shown first (the file name).
+        stored: version number if the cell stored the recipe, else None.
+    """
     if check is None:
         return '<div class="ag-check" data-ok="none">no recipe checked yet</div>'
     ok = bool(check.get("ok"))
@@ -25,7 +31,12 @@ def check_html(check: dict[str, Any] | None, title: str = "") -> str:
     parts = [f'<div class="ag-check" data-ok="{str(ok).lower()}" data-errors="{len(errors)}">',
              f'<b>{esc(title)}</b> ' if title else "",
              '<span class="ag-badge ag-green">check passed</span>' if ok
-             else '<span class="ag-badge ag-red">check failed: nothing was stored</span>']
+             else '<span class="ag-badge ag-red">check failed</span>']
+    if stored is not None:
+        parts.append(f" stored as version {esc(stored)}" + ("" if ok else
+                     " (it cannot run until a version passes)"))
+    elif not ok:
+        parts.append(" nothing was stored")
     if errors:
         items = "".join(
             f'<li class="ag-err" data-line="{esc(e.get("line", ""))}">line '
@@ -129,21 +140,28 @@ class RecipesPanel(Panel):
 
         def upload(c: Any) -> dict[str, Any]:
             try:
-                return dict(c.upload_recipe(text))
+                with long_calls(c):
+                    return dict(c.upload_recipe(text))
             except Exception as exc:
                 reply = getattr(exc, "reply", None) or {}
                 if "check" in reply:
                     return dict(reply)
                 raise
 
-        reply = self.ctx.act("upload recipe", "engineer", upload)
+        busy = self.ctx.busy("Checking", f"{file.name}: the cell checks the whole recipe "
+                             "(limits, reach, collisions) before it stores it")
+        try:
+            reply = self.ctx.act("upload recipe", "engineer", upload)
+        finally:
+            busy()
         if reply is None:
             return
         check = reply.get("check") or {"ok": bool(reply.get("ok")), "errors": []}
         name = reply.get("recipe") or reply.get("name")
         if isinstance(name, dict):
             name = name.get("name")
-        self.ctx.set(self.report, "content", check_html(check, f"{file.name}:"))
+        version = reply.get("version") if reply.get("ok", True) else None
+        self.ctx.set(self.report, "content", check_html(check, f"{file.name}:", version))
         if check.get("ok") and reply.get("ok", True):
             self.ctx.notify("Recipe stored", f"{name or file.name} passed the check",
                             color="green", seconds=3.0)
@@ -151,8 +169,11 @@ class RecipesPanel(Panel):
             if name:
                 self._pending_select = str(name)
         else:
+            where = "stored, but it cannot run" if version is not None else "nothing was stored"
             self.ctx.notify("Recipe refused", f"{file.name}: {len(check.get('errors') or [])} "
-                            "error(s); nothing was stored")
+                            f"error(s); {where}")
+            if version is not None:
+                self.ctx.app.refresh_recipes()
 
     _pending_select: str | None = None
 
@@ -167,7 +188,11 @@ class RecipesPanel(Panel):
         if name is None:
             self.ctx.notify("Preview", "upload or select a recipe first")
             return
-        reply = self.ctx.act("preview recipe", "viewer", lambda c: c.preview_recipe(name))
+        def preview(c: Any) -> dict[str, Any]:
+            with long_calls(c):
+                return dict(c.preview_recipe(name))
+
+        reply = self.ctx.act("preview recipe", "viewer", preview)
         if reply is not None:
             path = reply.get("path_mm") or []
             self.ctx.app.scene.paths.set_preview(path)

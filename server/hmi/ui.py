@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import html
 import logging
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -63,6 +64,20 @@ class Ctx:
         except Exception:  # the browser may be gone
             log.debug("notification to a closed client dropped", exc_info=True)
 
+    def busy(self, title: str, body: str) -> Callable[[], None]:
+        """Show a notification with a spinner; call the returned function to remove it."""
+        try:
+            handle = self.client.add_notification(title, body, loading=True,
+                                                  with_close_button=False)
+        except Exception:
+            return lambda: None
+
+        def done() -> None:
+            with contextlib.suppress(Exception):
+                handle.remove()
+
+        return done
+
     def act(self, action: str, role: str, fn: Callable[[CellClient], Any], *,
             lease: bool = False, done: str | None = None) -> Any:
         """Run ``fn(client)`` if the session may do ``action``; report refusals and errors.
@@ -111,6 +126,24 @@ class Panel:
 
     def refresh_role(self) -> None:
         """The session's role or lease changed: enable or disable controls."""
+
+
+LONG_CALL_S = 180.0
+"""Reply timeout of the calls that check a whole recipe in the cell (upload, preview) [s]."""
+
+
+@contextlib.contextmanager
+def long_calls(client: Any, timeout: float = LONG_CALL_S) -> Iterator[None]:
+    """Within the block, ``client`` waits up to ``timeout`` [s] for a reply (recipe checks)."""
+    old = getattr(client, "timeout", None)
+    if old is None:
+        yield
+        return
+    client.timeout = max(float(old), timeout)
+    try:
+        yield
+    finally:
+        client.timeout = old
 
 
 def sync_options(dropdown: Any, options: tuple[str, ...], prefer: str | None = None) -> None:

@@ -100,7 +100,7 @@ def open_page(browser: Any, request: pytest.FixtureRequest) -> Iterator[Callable
         pages.append(page)
         page.goto(url)
         if wait_status:
-            page.wait_for_selector(".ag-status", timeout=30_000)
+            page.wait_for_selector(".ag-status", timeout=90_000)
         return page
 
     yield open_

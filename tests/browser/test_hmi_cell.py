@@ -76,14 +76,6 @@ def url(hmi: HmiApp, robot: Any) -> Iterator[str]:
             robot.release()
 
 
-HMI_FLAKY = pytest.mark.xfail(
-    reason="passed in one session-1 fresh-clone run, failed in the next while other cells and "
-    "browsers shared the 2 cores (see the issue-6 note)", strict=False)
-HMI_WIP = pytest.mark.xfail(
-    reason="failed in the session-1 fresh-clone run; HMI work in progress (see the issue-6 note)",
-    strict=False)
-
-
 def _no_holder(robot: Any) -> bool:
     return not (robot.state().get("control") or {}).get("holder")
 
@@ -105,7 +97,13 @@ def _operate(page: Any, robot: Any) -> None:
     _login(page, *ENGINEER)
     click(page, "Take control")
     page.wait_for_selector('.ag-status[data-holder]:not([data-holder=""])')
-    deadline = time.monotonic() + 60.0
+    _ready(page, robot)
+    open_tab(page, "Jog")
+
+
+def _ready(page: Any, robot: Any) -> None:
+    """Reset and enable through the HMI until the cell stands enabled (standby)."""
+    deadline = time.monotonic() + 90.0
     while _state(robot)["state"] != "standby":
         # the drives may have reported late on this busy machine: reset, then enable
         if time.monotonic() > deadline:
@@ -113,13 +111,21 @@ def _operate(page: Any, robot: Any) -> None:
         state = _state(robot)
         if state["state"] != "disabled" or state["alarms"]:
             click(page, "Reset")
-            wait_for(lambda: _state(robot)["state"] == "disabled", timeout=10.0,
-                     what="disabled after reset")
+            with contextlib.suppress(pytest.fail.Exception):
+                wait_for(lambda: _state(robot)["state"] == "disabled", timeout=5.0,
+                         what="disabled after reset")
         click(page, "Enable")
         with contextlib.suppress(pytest.fail.Exception):
             wait_for(lambda: _state(robot)["state"] == "standby", timeout=10.0,
                      what="standby")
-    open_tab(page, "Jog")
+
+
+def _start_jog(page: Any, robot: Any, hmi: HmiApp, label: str) -> None:
+    """Make the cell ready (standby), then hold ``label`` until the cell jogs."""
+    _ready(page, robot)
+    _hold(page, label, hmi)
+    wait_for(lambda: _jogging(robot), timeout=10.0,
+             what=lambda: f"the jog ({_diag(hmi, robot)})")
 
 
 def _hold(page: Any, label: str, hmi: HmiApp) -> None:
@@ -171,54 +177,17 @@ def _standing(robot: Any) -> bool:
         abs(v) for v in s["joint_velocities"]) < 1e-3
 
 
-def test_page_loads_and_renders_the_cell(url: str, hmi: HmiApp, robot: Any,
-                                         open_page: Any) -> None:
+def test_page_loads_renders_the_cell_and_a_viewer_cannot_jog(url: str, hmi: HmiApp,
+                                                              robot: Any,
+                                                              open_page: Any) -> None:
     page = open_page(url)
     page.wait_for_selector('.ag-status[data-connected="true"]')
     page.locator("canvas").first.wait_for()
     wait_for(lambda: hmi.scene.updates > 0, what="a robot pose from the state publication")
     d1 = float(page.locator("[data-axis=d1]").first.inner_text())
-    assert 0.0 <= d1 <= 6000.0
     assert d1 == pytest.approx(_state(robot)["joints"][0], abs=0.1)
-
-
-@HMI_WIP
-def test_hold_d1_plus_moves_the_belt_axis_and_release_stops_it(url: str, robot: Any,
-                                                                hmi: HmiApp,
-                                                                open_page: Any) -> None:
-    page = open_page(url)
-    _operate(page, robot)
-    start = _state(robot)["joints"][0]
-    _hold(page, "d1 +", hmi)
-    wait_for(lambda: _state(robot)["joints"][0] > start + 5.0, timeout=10.0,
-             what=lambda: f"d1 to move ({_diag(hmi, robot)})")
-    assert _state(robot)["program"]["kind"] == "jog"
-    _release(page, hmi)
-    wait_for(lambda: _standing(robot), timeout=5.0, what="the robot to stand")
-    stopped = _state(robot)["joints"][0]
-    time.sleep(0.4)
-    assert abs(_state(robot)["joints"][0] - stopped) < 0.05
-    assert stopped > start + 5.0
-
-
-@HMI_FLAKY
-def test_closing_the_tab_mid_jog_stops_the_robot(url: str, robot: Any, hmi: HmiApp,
-                                                 open_page: Any) -> None:
-    page = open_page(url)
-    _operate(page, robot)
-    _hold(page, "d1 -", hmi)
-    wait_for(lambda: _jogging(robot), timeout=10.0,
-             what=lambda: f"the jog ({_diag(hmi, robot)})")
-    page.close()
-    wait_for(lambda: _standing(robot), timeout=5.0, what="the robot to stop")
-    wait_for(lambda: _no_holder(robot), timeout=5.0, what="the lease to be given back")
-    alarms = [a.get("code") for a in _state(robot)["alarms"]]
-    assert "lease_expired" not in alarms, "the HMI must give control back, not let it expire"
-
-
-@HMI_FLAKY
-def test_a_viewer_cannot_jog(url: str, robot: Any, open_page: Any) -> None:
-    page = open_page(url)
+    # this browser is a viewer: its jog buttons are disabled, and a hand-made client that
+    # sends the hold messages anyway moves nothing
     button = page.get_by_role("button", name="d1 +", exact=True)
     assert button.is_disabled()
     before = _state(robot)["joints"]
@@ -237,15 +206,23 @@ def test_a_viewer_cannot_jog(url: str, robot: Any, open_page: Any) -> None:
     assert max(abs(a - b) for a, b in zip(state["joints"], before, strict=True)) < 0.05
 
 
-@HMI_WIP
-def test_estop_stops_the_robot_and_latches_until_reset(url: str, robot: Any, hmi: HmiApp,
-                                                       open_page: Any) -> None:
+def test_hold_to_run_and_estop(url: str, robot: Any, hmi: HmiApp, open_page: Any) -> None:
     page = open_page(url)
     _operate(page, robot)
-    _hold(page, "d1 +", hmi)
-    wait_for(lambda: _jogging(robot), timeout=10.0,
-             what=lambda: f"the jog ({_diag(hmi, robot)})")
+    # holding d1 + moves the belt axis; releasing stops it
+    start = _state(robot)["joints"][0]
+    _start_jog(page, robot, hmi, "d1 +")
+    wait_for(lambda: _state(robot)["joints"][0] > start + 5.0, timeout=10.0,
+             what=lambda: f"d1 to move ({_diag(hmi, robot)})")
+    assert _state(robot)["program"]["kind"] == "jog"
+    _release(page, hmi)
+    wait_for(lambda: _standing(robot), timeout=5.0, what="the robot to stand")
+    stopped = _state(robot)["joints"][0]
+    time.sleep(0.4)
+    assert abs(_state(robot)["joints"][0] - stopped) < 0.05
+    assert stopped > start + 5.0
     # E-STOP works from any browser and any role: a viewer's pendant presses it mid-jog
+    _start_jog(page, robot, hmi, "d1 +")
     other = open_page(url)
     click(other, "E-STOP")
     other.wait_for_selector('.ag-status[data-estop="true"]')
@@ -254,46 +231,62 @@ def test_estop_stops_the_robot_and_latches_until_reset(url: str, robot: Any, hmi
     assert _state(robot)["state"] == "estop"
     _release(page, hmi)
     page.wait_for_selector('.ag-status[data-estop="true"]')
+    # it latches: enabling is refused until a reset
     click(page, "Enable")
     page.get_by_text("enable failed").first.wait_for()
     time.sleep(0.3)
     assert _state(robot)["estop"] and _state(robot)["state"] == "estop"
     click(page, "Reset")
     page.wait_for_selector('.ag-status[data-estop="false"]')
-    wait_for(lambda: _state(robot)["state"] == "disabled", what="disabled after reset")
+    wait_for(lambda: _state(robot)["state"] == "disabled", timeout=20.0,
+             what="disabled after reset")
+
+
+def test_closing_the_tab_mid_jog_stops_the_robot(url: str, robot: Any, hmi: HmiApp,
+                                                 open_page: Any) -> None:
+    page = open_page(url)
+    _operate(page, robot)
+    _start_jog(page, robot, hmi, "d1 -")
+    page.close()
+    wait_for(lambda: _standing(robot), timeout=5.0, what="the robot to stop")
+    wait_for(lambda: _no_holder(robot), timeout=5.0, what="the lease to be given back")
+    alarms = [a.get("code") for a in _state(robot)["alarms"]]
+    assert "lease_expired" not in alarms, "the HMI must give control back, not let it expire"
+
+
+def _upload(page: Any, path: Path) -> None:
+    with page.expect_file_chooser() as chooser:
+        click(page, "Upload recipe (YAML)")
+    chooser.value.set_files(str(path))
 
 
 def test_a_malformed_recipe_shows_its_line_and_changes_nothing(url: str, robot: Any,
                                                               open_page: Any) -> None:
     page = open_page(url)
     _login(page, *ENGINEER)
-    before = robot.list_recipes()
     open_tab(page, "Recipes")
-    with page.expect_file_chooser() as chooser:
-        click(page, "Upload recipe (YAML)")
-    chooser.value.set_files(str(RECIPES / "hmi-broken.yaml"))
+    before = robot.list_recipes()
+    _upload(page, RECIPES / "hmi-broken.yaml")
     report = page.locator('.ag-check[data-ok="false"]')
-    report.wait_for()
+    report.wait_for(timeout=180_000)  # the cell checks in a worker process: slow when busy
     assert report.locator('.ag-err[data-line="12"]').count() == 1
     assert "speed" in report.inner_text()
+    assert "nothing was stored" in report.inner_text()
     assert robot.list_recipes() == before
 
 
-@HMI_WIP
 def test_a_good_recipe_runs_with_progress_shown(url: str, robot: Any, open_page: Any) -> None:
     page = open_page(url)
     _operate(page, robot)
     open_tab(page, "Recipes")
-    with page.expect_file_chooser() as chooser:
-        click(page, "Upload recipe (YAML)")
-    chooser.value.set_files(str(RECIPES / "hmi-short.yaml"))
-    page.wait_for_selector('.ag-check[data-ok="true"]')
+    # a good one: check passed, previewed in 3D, run with the progress shown
+    _upload(page, RECIPES / "hmi-short.yaml")
+    page.wait_for_selector('.ag-check[data-ok="true"]', timeout=180_000)
     wait_for(lambda: field(page, "Recipe").input_value() == "hmi-short", what="the recipe list")
     click(page, "Preview path in 3D")
-    page.get_by_text("path points shown").first.wait_for()
-    start = _state(robot)["joints"]
+    page.get_by_text("path points shown").first.wait_for(timeout=180_000)
     click(page, "Run")
-    page.wait_for_selector('.ag-progress[data-running="true"]', timeout=30_000)
+    page.wait_for_selector('.ag-progress[data-running="true"]', timeout=60_000)
     seen: list[float] = []
 
     def progressed() -> bool:
@@ -302,19 +295,20 @@ def test_a_good_recipe_runs_with_progress_shown(url: str, robot: Any, open_page:
             seen.append(float(el.get_attribute("data-progress") or 0.0))
         return len(seen) > 0 and max(seen) > 0.0
 
-    wait_for(progressed, timeout=60.0, what="progress above 0 %")
+    wait_for(progressed, timeout=60.0, what=lambda: f"progress above 0 % (seen {seen[-3:]}, "
+             f"last run {robot.recipe_runs()[:1]}, alarms {_state(robot)['alarms'][-2:]})")
     assert "step" in page.locator(".ag-progress").first.inner_text()
-    wait_for(lambda: _state(robot)["program"]["kind"] != "recipe", timeout=120.0,
-             what="the end of the recipe")
+    wait_for(lambda: robot.recipe_runs()[0].get("outcome") != "running", timeout=120.0,
+             what="the end of the recipe run")
     runs = robot.recipe_runs()
-    assert runs and runs[0].get("outcome") == "completed"
-    assert _state(robot)["joints"] != start or max(seen) > 0.0
+    assert runs[0].get("outcome") == "completed", runs[:1]
+    assert runs[0].get("recipe_name") == "hmi-short"
 
 
 def test_a_point_taught_in_pcs_survives_a_restart(url: str, cell: DevCell, robot: Any,
                                                   hmi: HmiApp, open_page: Any) -> None:
     page = open_page(url)
-    _operate(page, robot)
+    _login(page, *ENGINEER)  # teaching needs the engineer role, not control
     open_tab(page, "Teach")
     field(page, "Point name").fill("wash_entry")
     choose(page, "Frame", "PCS")
@@ -324,8 +318,6 @@ def test_a_point_taught_in_pcs_survives_a_restart(url: str, cell: DevCell, robot
     row.wait_for()
     assert "PCS washing" in row.inner_text()
     saved = next(p for p in robot.list_points() if p["name"] == "wash_entry")
-    click(page, "Release control")
-    wait_for(lambda: _no_holder(robot), what="the lease to be released")
     # restart the cell on the same endpoint and data folder; the HMI reconnects by itself
     cell.stop()
     page.wait_for_selector('.ag-status[data-connected="false"]', timeout=20_000)

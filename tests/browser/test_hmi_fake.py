@@ -102,16 +102,3 @@ def test_a_viewer_cannot_jog_even_with_a_forged_message(fake_hmi: Any, open_page
     assert cell.joints == start
     assert not [e for e in cell.log if e[1] == "jog"]
     assert all(ui.session.role == "viewer" for ui in app.clients.values())
-
-
-def test_estop_latches_until_reset(fake_hmi: Any, open_page: Any) -> None:
-    _app, cell, url = fake_hmi
-    page = open_page(url)
-    _take_control_and_enable(page, cell)
-    click(page, "E-STOP")
-    page.wait_for_selector('.ag-status[data-estop="true"]')
-    click(page, "Enable")
-    page.get_by_text("E-stop is latched").first.wait_for()
-    assert cell.estop
-    click(page, "Reset")
-    page.wait_for_selector('.ag-status[data-estop="false"]')

@@ -226,6 +226,7 @@ def test_check_report_names_lines_and_cycle_times() -> None:
                        "warnings": ["blend ignored"]}, "bad.yaml:")
     assert 'data-line="7"' in html and "line 7, column 3" in html
     assert "nothing was stored" in html and "blend ignored" in html
+    assert "stored as version 3" in check_html({"ok": True, "errors": []}, stored=3)
     ok = check_html({"ok": True, "errors": [], "cycle_time_s": 91.25,
                      "chambers": {"washing": 40.0, "drying": 12.5}})
     assert "91.2 s" in ok or "91.3 s" in ok

@@ -111,11 +111,14 @@ def test_killed_drive_stops_the_others_within_limits_and_reset_recovers(
     # a dead drive keeps the cell in error stop; restart it, then reset
     with pytest.raises(AgebotApiError, match="th2 not connected"):
         robot.reset()
+    stood = robot.state()["drives"][2]["position"]
     robot.drives_restart("th2")
     assert wait_for(lambda: robot.state()["drives"][2]["alive"], 30.0)
+    # the simulated drive comes back where its axis stood, and the command follows it
+    assert robot.state()["drives"][2]["position"] == pytest.approx(stood, abs=1e-6)
     robot.reset()
     robot.enable()
-    assert robot.state()["state"] == "standby"
+    assert robot.state()["state"] == "standby", robot.state()["alarms"]
 
 
 def test_following_error_fault_stops_the_robot_and_never_clears_itself(robot: Agebot) -> None:
@@ -128,7 +131,7 @@ def test_following_error_fault_stops_the_robot_and_never_clears_itself(robot: Ag
     assert robot.state()["drives"][0]["fault"] is not None
     robot.reset()  # clears the injected cause and resets the fault
     robot.enable()
-    assert robot.state()["state"] == "standby"
+    assert robot.state()["state"] == "standby", robot.state()["alarms"]
     assert all(d["fault"] is None for d in robot.state()["drives"])
 
 
