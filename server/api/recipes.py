@@ -24,7 +24,7 @@ from agebot_core.planning import MotionProgram
 from agebot_core.recipe import RecipeError
 from agebot_core.recipe.compiler import CompiledRecipe, compile_recipe
 from server.api.validate import ApiError, flag, number, text
-from server.bus.realtime import make_background
+from server.bus.realtime import background_worker
 from server.recipes.loader import LoadedRecipe, load_recipe_located
 from server.store import Store
 
@@ -56,7 +56,7 @@ class RecipeService:
         self._stepping: dict[str, Any] | None = None
         self._pool = ProcessPoolExecutor(max_workers=1,
                                          mp_context=multiprocessing.get_context("spawn"),
-                                         initializer=make_background)
+                                         initializer=background_worker)
 
     def close(self) -> None:
         """Stop the check worker."""

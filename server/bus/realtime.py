@@ -47,10 +47,10 @@ def make_realtime(priority: int = 10) -> str:
         os.setpriority(os.PRIO_PROCESS, 0, -20)
     except (AttributeError, OSError):
         return "normal"
-    return "nice -20" + _raise_autogroup()
+    return "nice -20" + _set_autogroup_nice()
 
 
-def _raise_autogroup(nice: int = -20) -> str:
+def _set_autogroup_nice(nice: int = -20) -> str:
     """Give this process's autogroup the weight of ``nice``; returns a note for the logs."""
     try:
         with open("/proc/self/autogroup", "w") as f:
@@ -60,14 +60,26 @@ def _raise_autogroup(nice: int = -20) -> str:
     return f", autogroup nice {nice}"
 
 
-def make_background(niceness: int = 10) -> None:
-    """Lower the calling process to ``niceness`` (work that must not delay the loops).
+def make_background(niceness: int = 0, own_session: bool = False) -> None:
+    """Drop the loops' nice -20 that a helper of the cell inherited, down to ``niceness``.
 
-    For the cell's helpers that inherit the loops' priority: the recipe-check worker and the
-    HMI server. Lowering a priority is always allowed.
+    For the HMI server and the recipe-check worker. ``own_session`` also leaves the loops'
+    autogroup (a new session is a new autogroup): inside it, a thread at normal nice gets only
+    its small share of the group's weight on its CPU, and a recipe check beside a browser took
+    minutes. Only for a process that dies with its parent anyway (a pool worker), since a new
+    session no longer gets the terminal's Ctrl-C.
     """
+    if own_session:
+        with contextlib.suppress(OSError):
+            os.setsid()
+            _set_autogroup_nice(0)
     with contextlib.suppress(AttributeError, OSError):
         os.setpriority(os.PRIO_PROCESS, 0, niceness)
+
+
+def background_worker() -> None:
+    """Initializer of the cell's worker processes: a session of its own at normal nice."""
+    make_background(0, own_session=True)
 
 
 def quiet_gc() -> None:

@@ -43,7 +43,7 @@ drives:
     acceleration_feedforward: 1.0
     following_error_time: 0.005  # outside the window this long: fault 0x8611
     overcurrent_factor: 1.5      # trip at 1.5 x max_current: fault 0x2310
-    watchdog_cycles: 200         # 100 ms without a fresh setpoint: quick stop, fault 0x8130
+    watchdog_cycles: 400         # 200 ms without a fresh setpoint: quick stop, fault 0x8130
     quick_stop_option: 2         # CiA 402 0x605A: ramp, then Switch on disabled
     encoder_timeout: 0.002       # encoder position not refreshed this long: fault 0x7305
     jitter_buffer: 0.004         # real time, frames without a timestamp: play-out delay

@@ -33,6 +33,7 @@ from server.bus.config import load_robot_config
 from server.bus.realtime import make_realtime, quiet_gc
 from server.bus.security import acl_config, credentials_for, load_profile, write_dictionary
 from server.bus.zenoh_session import open_session
+from server.cli.lifetime import SUPERVISOR_ENV
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
@@ -77,7 +78,8 @@ class Child:
 
     def start(self) -> None:
         # tiny matrices: threaded BLAS only costs CPU (about 20 % here)
-        env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
+               SUPERVISOR_ENV: str(os.getpid())}
         self.process = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, env=env)
 
     def alive(self) -> bool:

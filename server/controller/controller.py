@@ -60,7 +60,7 @@ FRAME_SAMPLES_VT = codecs.MAX_VIRTUAL_SAMPLES
 LEAD_SAMPLES = 24
 """Real time: how far the controller computes ahead of its own clock [samples] (12 ms: a
 frame period plus 8 ms of slack for late wake-ups, on top of the drives' jitter buffer)."""
-ACTUAL_TIMEOUT_S = 0.1
+ACTUAL_TIMEOUT_S = 0.2
 """Real time: a drive whose actuals stop for this long is lost [s]."""
 VIRTUAL_TIMEOUT_S = 2.0
 """Virtual time: a drive that does not answer a frame within this wall time is lost [s]."""

@@ -26,6 +26,7 @@ from server.bus import keys
 from server.bus.config import load_cell_config, load_robot_config
 from server.bus.realtime import make_realtime, quiet_gc
 from server.bus.zenoh_session import open_session
+from server.cli.lifetime import watch_supervisor
 from server.controller.controller import STATE_PERIOD_S, Controller
 from server.controller.drive_link import DriveLink
 from server.store import Store
@@ -145,6 +146,7 @@ def main(argv: list[str]) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
+    watch_supervisor(process.stop_event, "controller")
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # kill -USR1: where is it stuck
     try:
         return process.run()

@@ -3,12 +3,17 @@
 from __future__ import annotations
 
 import io
+import time
 from pathlib import Path
+from typing import TextIO
 
 import numpy as np
 
 from agebot_core.params import AXIS_NAMES, X_NAMES
 from agebot_core.units import joint_unit, joints_to_display, x_to_display, x_unit
+
+CSV_CHUNK_ROWS = 200
+"""Rows formatted between two hand-overs of the GIL."""
 
 
 def trace_columns() -> list[str]:
@@ -47,29 +52,44 @@ class TraceRecorder:
         """Rows in display units (mm, deg), shape (n, columns)."""
         if not self._rows:
             return np.zeros((0, len(trace_columns())))
-        raw = np.array(self._rows)
-        out = raw.copy()
-        out[:, 1:8] = joints_to_display(raw[:, 1:8])
-        out[:, 8:15] = joints_to_display(raw[:, 8:15])
-        out[:, 15:22] = x_to_display(raw[:, 15:22])
-        out[:, 22:29] = x_to_display(raw[:, 22:29])
-        out[:, 29:36] = joints_to_display(raw[:, 29:36])
-        return out
+        return _to_display(np.array(self._rows))
 
     def to_csv(self) -> str:
-        """The trace as CSV text (``repr`` precision of every float)."""
+        """The trace as CSV text (17 significant digits: every float round-trips)."""
         buf = io.StringIO()
-        buf.write(",".join(trace_columns()) + "\n")
-        data = self.as_array()
-        for row in data:
-            head = [repr(float(v)) for v in row[:36]]
-            tail = [str(int(v)) for v in row[36:]]
-            buf.write(",".join(head + tail) + "\n")
+        self.write_csv(buf)
         return buf.getvalue()
+
+    def write_csv(self, out: TextIO) -> None:
+        """Write the CSV to ``out``, a chunk of rows at a time, giving the GIL back in between.
+
+        This runs in an API thread of the controller's process, beside the 2 kHz loop:
+        formatting float by float in Python, then writing one 11 MB string, held the loop up
+        for 200-450 ms at the end of a 10 s recipe run.
+        """
+        columns = trace_columns()
+        out.write(",".join(columns) + "\n")
+        fmt = ",".join(["%.17g"] * 36 + ["%d"] * (len(columns) - 36))
+        for start in range(0, len(self._rows), CSV_CHUNK_ROWS):
+            chunk = _to_display(np.array(self._rows[start:start + CSV_CHUNK_ROWS]))
+            np.savetxt(out, chunk, fmt=fmt)
+            time.sleep(0)  # let the loop thread take the GIL
 
     def save(self, path: Path | str) -> Path:
         """Write the CSV file."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(self.to_csv(), encoding="utf-8")
+        with path.open("w", encoding="utf-8") as f:
+            self.write_csv(f)
         return path
+
+
+def _to_display(raw: np.ndarray) -> np.ndarray:
+    """Trace rows (SI units) to display units (mm, deg); states stay as they are."""
+    out = raw.copy()
+    out[:, 1:8] = joints_to_display(raw[:, 1:8])
+    out[:, 8:15] = joints_to_display(raw[:, 8:15])
+    out[:, 15:22] = x_to_display(raw[:, 15:22])
+    out[:, 22:29] = x_to_display(raw[:, 22:29])
+    out[:, 29:36] = joints_to_display(raw[:, 29:36])
+    return out

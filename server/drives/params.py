@@ -198,7 +198,7 @@ _MOTOR_WRIST: dict[str, float] = {  # 400 W servo, ball screw with a 10 mm lead
 _COMMON: dict[str, float] = {
     "max_voltage": 300.0, "load_torque": 0.0, "current_bandwidth": 1000.0,
     "velocity_feedforward": 1.0, "acceleration_feedforward": 1.0, "following_error_time": 0.005,
-    "overcurrent_factor": 1.5, "watchdog_cycles": 200, "quick_stop_option": 2,
+    "overcurrent_factor": 1.5, "watchdog_cycles": 400, "quick_stop_option": 2,
     "encoder_timeout": 0.002, "jitter_buffer": 0.004,
 }
 # Load side: joint inertia [kg m^2] of the arm links, following-error windows [mm or deg].

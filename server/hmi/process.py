@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from server.bus.realtime import make_background
+from server.cli.lifetime import watch_supervisor
 from server.hmi.app import run_hmi
 from server.hmi.link import agebot_factory
 
@@ -51,6 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    watch_supervisor(stop, "hmi")
     factory = agebot_factory(connect, args.robot_id, user=credentials.get("user"),
                              password=credentials.get("password"))
     run_hmi(connect, args.robot_id, args.host, args.http_port, stop, robot_config=args.config,

@@ -1,0 +1,138 @@
+"""The rows of docs/faults.md that test_controller.py and test_api.py do not cover yet.
+
+Each fault is injected into a real cell while the robot moves: the reaction comes in time, no
+axis exceeds its limits while it stops, and a reset brings the cell back to standby.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import signal
+import subprocess
+import time
+
+import numpy as np
+import pytest
+from cellproc import Cell, wait_for
+
+from agebot_core.params import DEFAULT_PARAMS as P
+from agebot_core.units import joints_to_display
+from server.client import Agebot
+
+FAR = [1600.0, 10.0, 80.0, 5.0, 63.6387, 63.6387, 63.6387]
+NEAR = [700.0, -5.0, 70.0, 20.0, 63.6387, 63.6387, 63.6387]
+
+
+@pytest.fixture(scope="module")
+def cell(tmp_path_factory: pytest.TempPathFactory):
+    c = Cell(tmp_path_factory.mktemp("faults"))
+    try:
+        c.wait_ready(60.0).close()
+        yield c
+    finally:
+        c.stop()
+
+
+@pytest.fixture()
+def robot(cell: Cell):
+    r = cell.client("pytest-faults")
+    r.acquire()
+    if r.state()["state"] in ("estop", "error_stop"):
+        r.reset()
+    if r.state()["state"] == "disabled":
+        r.enable()
+    yield r
+    r.close()
+
+
+def _drive_pid(cell: Cell, axis: str) -> int:
+    out = subprocess.run(["pgrep", "-f", f"server.cli drive .*{cell.endpoint}.* --axis {axis} "],
+                         capture_output=True, text=True).stdout.split()
+    assert out, f"no drive process for {axis}"
+    return int(out[0])
+
+
+def _start_move(robot: Agebot) -> None:
+    """A PTP between FAR and NEAR, whichever is further; returns once it moves."""
+    joints = robot.state()["joints"]
+    target = FAR if abs(joints[0] - FAR[0]) > abs(joints[0] - NEAR[0]) else NEAR
+    robot.call("trace/record", on=True)
+    robot.move(type="ptp", frame="ACS", target=target, speed=0.5, wait=False)
+    assert wait_for(lambda: robot.state()["state"] == "moving", 2.0)
+    time.sleep(0.4)
+
+
+def _assert_stopped_within_limits(robot: Agebot, skip: int) -> None:
+    """Every other axis came to rest without exceeding its velocity/acceleration limits.
+
+    Judged while its drive holds the command (Operation enabled): once power is off the
+    command follows the measured position (follow-up), which is no motion command.
+    """
+    time.sleep(1.0)
+    robot.call("trace/record", on=False)
+    csv = robot.trace_csv()
+    header = csv.splitlines()[0].split(",")
+    rows = np.loadtxt(io.StringIO(csv), delimiter=",", skiprows=1)
+    first_state = header.index("d1_state")
+    t, cmd, states = rows[:, 0], rows[:, 1:8], rows[:, first_state:first_state + 7]
+    dt = np.diff(t)[:, None]
+    vel = np.diff(cmd, axis=0) / dt
+    acc = np.diff(vel, axis=0) / dt[1:]
+    scale = joints_to_display(np.eye(7)).diagonal()
+    enabled = states == 4  # CiA 402 Operation enabled
+    for i in (i for i in range(7) if i != skip):
+        held_v = enabled[1:, i] & enabled[:-1, i]
+        held_a = held_v[1:] & held_v[:-1]
+        assert held_v.any()
+        assert np.all(np.abs(vel[held_v, i]) <= P.max_velocity[i] * scale[i] * 1.01), i
+        assert np.all(np.abs(acc[held_a, i]) <= P.max_acceleration[i] * scale[i] * 1.01), i
+    assert not enabled[-1].any()  # power removed after the stop
+    last = np.flatnonzero(enabled.any(axis=1))[-1]
+    assert np.all(np.abs(vel[last - 1]) < 1e-6)  # at rest when power went off
+
+
+def _reset_to_standby(robot: Agebot) -> None:
+    robot.reset()
+    robot.enable()
+    assert robot.state()["state"] == "standby", robot.state()["alarms"]
+    assert all(d["fault"] is None for d in robot.state()["drives"])
+
+
+def test_frozen_drive_is_lost_within_its_timeout_and_the_cell_recovers(cell: Cell,
+                                                                      robot: Agebot) -> None:
+    _start_move(robot)
+    pid = _drive_pid(cell, "th3")
+    os.kill(pid, signal.SIGSTOP)
+    frozen = time.monotonic()
+    try:
+        assert wait_for(lambda: robot.state()["state"] == "error_stop", 2.0)
+        assert time.monotonic() - frozen < 0.2 + 0.3  # ACTUAL_TIMEOUT_S + the state's period
+        lost = [a for a in robot.state()["alarms"] if a["code"] == "drive_lost"]
+        assert lost and lost[0]["axis"] == "th3" and "no actual for more than 200 ms" in \
+            lost[0]["text"], robot.state()["alarms"]
+    finally:
+        os.kill(pid, signal.SIGCONT)
+    _assert_stopped_within_limits(robot, skip=3)
+    # thawed, it answers again (with its own watchdog fault from the missed setpoints)
+    assert wait_for(lambda: robot.state()["drives"][3]["alive"], 5.0)
+    _reset_to_standby(robot)
+
+
+@pytest.mark.parametrize(("axis", "fault", "text"), [
+    ("th1", "overcurrent", "overcurrent"),
+    ("l2", "encoder_freeze", "encoder"),
+])
+def test_drive_fault_while_moving_stops_the_cell_and_reset_recovers(
+        robot: Agebot, axis: str, fault: str, text: str) -> None:
+    _start_move(robot)
+    robot.inject_fault(axis, fault)
+    assert wait_for(lambda: robot.state()["state"] == "error_stop", 1.0)
+    state = robot.state()
+    index = ["d1", "th1", "th2", "th3", "l1", "l2", "l3"].index(axis)
+    assert text in (state["drives"][index]["fault"] or ""), state["drives"][index]
+    assert any(a["axis"] == axis and a["code"].startswith("drive_fault") for a in state["alarms"])
+    _assert_stopped_within_limits(robot, skip=index)
+    time.sleep(0.5)
+    assert robot.state()["state"] == "error_stop"  # a fault never clears itself
+    _reset_to_standby(robot)
