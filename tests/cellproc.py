@@ -80,6 +80,25 @@ class Cell:
             time.sleep(0.2)
         raise TimeoutError(f"cell not ready after {timeout} s ({last}):\n{self.log()}")
 
+    def operator(self, name: str) -> Agebot:
+        """A client that holds the control lease, with the cell reset and enabled."""
+        robot = self.client(name)
+        robot.acquire()
+        if robot.state()["state"] in ("estop", "error_stop"):
+            robot.reset()
+        if robot.state()["state"] == "disabled":
+            robot.enable()
+        return robot
+
+    def drive_pid(self, axis: str) -> int:
+        """Pid of this cell's drive process of ``axis``."""
+        pattern = f"server.cli drive .*{self.endpoint}.* --axis {axis} "
+        out = subprocess.run(["pgrep", "-f", pattern], capture_output=True,
+                             text=True).stdout.split()
+        if not out:
+            raise LookupError(f"no drive process for {axis} on {self.endpoint}")
+        return int(out[0])
+
     def log(self) -> str:
         if not self._log.closed:
             self._log.flush()

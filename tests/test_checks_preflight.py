@@ -22,14 +22,6 @@ CHECK_BROKEN = sorted((RECIPES_DIR / "broken" / "check").glob("*.yaml"))
 _EXPECT = re.compile(r"# expect: line=(\d+) path=(\S*) message=(.*)$")
 
 
-# Planner defects found by this check (agebot_core.planning, not the recipes): see the report.
-PLANNER_DEFECTS = {
-    "degrease-housing": "interpolator: axis jerk up to 1.2x the limit in blended lin corners",
-    "paint-strip": "interpolator: the feed stalls before the end of the weighted NURBS",
-    "rinse-dry": "interpolator: d1 jerk up to 1.3x the limit on blended moves (session 1)",
-}
-
-
 @pytest.fixture(scope="module")
 def example_reports() -> dict[str, CheckReport]:
     """The examples checked on the reference sampler (exact stops, conservative feed)."""
@@ -37,9 +29,7 @@ def example_reports() -> dict[str, CheckReport]:
             for name, path in example_recipes().items()}
 
 
-@pytest.mark.parametrize("name", [
-    pytest.param(n, marks=pytest.mark.xfail(reason=PLANNER_DEFECTS[n], strict=False))
-    if n in PLANNER_DEFECTS else n for n in sorted(example_recipes())])
+@pytest.mark.parametrize("name", sorted(example_recipes()))
 def test_every_example_passes_on_the_interpolator(name: str) -> None:
     report = check_recipe(load_recipe_file(example_recipes()[name]), PARAMS, CELL)
     assert report.ok, report.text()

@@ -8,6 +8,7 @@ limit (1 % tolerance), that CP samples stay on the geometry (10 µm) and that th
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -123,9 +124,14 @@ def cp_segments(draw: st.DrawFn) -> tuple[object, object]:
             assume(False)
         assume(arc.radius < 1.0)
         return Circ(tuple(end), via=tuple(mid), speed=speed), arc
+    # 2..4 inner points and the end; the start is put in front of them (nurbs_path), so every
+    # point keeps 20 mm from the one before it (a first point on the start would count as the
+    # start and leave a cubic with too few points)
     pts = [tuple(X0[:3] + np.array([draw(offset), draw(offset), draw(offset)]))
            for _ in range(draw(st.integers(2, 4)))]
     pts.append(tuple(end[:3]))
+    chain = np.array([X0[:3], *pts])
+    assume(np.linalg.norm(np.diff(chain, axis=0), axis=1).min() > 0.02)
     geo = nurbs_path(X0, np.array(pts), degree=3, end_orientation=end[3:])
     return Nurbs(tuple(pts), orientation=tuple(end[3:]), speed=speed), geo
 
@@ -341,3 +347,18 @@ def test_sample_program_runs_a_recipe_like_sequence() -> None:
     _assert_limits(samples.position, samples.velocity, samples.acceleration)
     assert samples.segment.max() == 4
     assert samples.t[-1] > 1.0
+
+
+def test_a_stalling_feed_is_reported_not_run_forever(monkeypatch: pytest.MonkeyPatch) -> None:
+    from agebot_core.planning.feedrate import STALL_TIME, FeedrateGenerator
+
+    # a broken envelope check: no step is ever safe, so the feed cannot get going
+    monkeypatch.setattr(FeedrateGenerator, "_safe", lambda *args: False)
+    end = X0 + np.array([0.0, 0.0, 0.2, 0, 0, 0, 0])
+    ip = _start()
+    ip.load([Lin(tuple(end), speed=0.5)])
+    _, _, _, status, _ = _run(ip, int(2 * STALL_TIME / DT))
+    assert status[-1] == InterpStatus.ERROR and not ip.busy
+    assert re.search(r"segment 0 \(LIN\) at .* mm along the path: the feed stalls", ip.error)
+    with pytest.raises(PlanningError, match="the feed stalls"):
+        sample_program([Lin(tuple(end), speed=0.5)], inverse_kinematics(X0))

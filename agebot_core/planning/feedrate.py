@@ -27,7 +27,8 @@ its acceleration to zero (or ending its deceleration at once) lands under B and 
 needs the path to run backwards. Otherwise the largest constant jerk that keeps the state safe
 is found by bisection. Near the end a 1-DoF ruckig position move lands exactly on
 ``(length, 0, 0)``. Override, pause and stop therefore act at any cycle, jerk-limited, and never
-push an axis past a limit.
+push an axis past a limit. A feed that stays far below its wanted speed for seconds (a stall,
+never expected) raises a :class:`PlanningError` instead of creeping on without end.
 """
 
 from __future__ import annotations
@@ -57,6 +58,10 @@ DS_TARGET = 1e-3
 """Grid step of the path tables [m of parameter]."""
 MAX_NODES = 200_000
 """Most grid nodes of one block (a 200 m path at 1 mm)."""
+STALL_TIME = 2.0
+"""A feed that runs below ``STALL_RATIO`` of its wanted speed this long [s] is a stall."""
+STALL_RATIO = 1e-3
+"""Share of the wanted speed ``override * U(s)`` under which the feed counts as stalled [-]."""
 
 
 @dataclass(frozen=True)
@@ -660,6 +665,8 @@ class FeedrateGenerator:
         self._final: Trajectory | None = None
         self._final_t = 0.0
         self._final_wait = 0
+        self._slow = 0
+        self._stall_cycles = max(1, int(STALL_TIME / dt))
         self._min_vel = table.min_vel.query1
         self._min_jerk = table.min_jerk.query1
 
@@ -777,7 +784,11 @@ class FeedrateGenerator:
     # -- the cycle ------------------------------------------------------------------------------
 
     def step(self) -> FeedStatus:
-        """Advance one cycle; the new state is in ``s, v, a``."""
+        """Advance one cycle; the new state is in ``s, v, a``.
+
+        Raises:
+            PlanningError: when the feed stalls (see :data:`STALL_TIME`); never expected.
+        """
         if self.status == FeedStatus.DONE:
             return self.status
         dt = self.dt
@@ -814,6 +825,17 @@ class FeedrateGenerator:
             self.v = self.a = self.jerk = 0.0
             self.status = FeedStatus.HOLD
             return self.status
+        # a feed far below what it is asked for, for seconds, does not reach the end: report it
+        # instead of creeping on forever (the loop then brakes and stops with an error)
+        if target > 0.0 and v < STALL_RATIO * target:
+            self._slow += 1
+            if self._slow > self._stall_cycles:
+                raise PlanningError(
+                    f"the feed stalls at s = {s * 1e3:.3f} mm of {self._len * 1e3:.3f} mm: "
+                    f"{v * 1e3:.3g} mm/s for {STALL_TIME:g} s, under "
+                    f"{STALL_RATIO * target * 1e3:.3g} mm/s (a planner defect)")
+        else:
+            self._slow = 0
         inp = self._inp
         inp.current_position = [s]
         inp.current_velocity = [v]
@@ -918,6 +940,8 @@ def simulate(table: PathTable, dt: float = 0.0005, s0: float = 0.0, v0: float = 
 __all__ = [
     "DEFAULT_MARGINS",
     "DS_TARGET",
+    "STALL_RATIO",
+    "STALL_TIME",
     "FeedMargins",
     "FeedStatus",
     "FeedrateGenerator",

@@ -786,7 +786,11 @@ class Interpolator:
         gen.override = self.override
         gen.stopping = self._paused or self._stopping
         s_before = gen.s
-        status = gen.step()
+        try:
+            status = gen.step()
+        except PlanningError as exc:  # a stall: name the segment (the cycle reports it)
+            raise PlanningError(f"{blk.path.describe(gen.s)} at {gen.s * 1e3:.1f} mm along the "
+                                f"path: {exc}") from None
         tab = blk.table
         x, q_tab, q1, q2 = tab.evaluate(gen.s)
         theta, code = inverse_kinematics_codes(x, self.p, tab.elbow)

@@ -6,7 +6,6 @@ import hashlib
 import io
 import os
 import signal
-import subprocess
 import time
 
 import numpy as np
@@ -32,21 +31,9 @@ def cell(tmp_path_factory: pytest.TempPathFactory):
 
 @pytest.fixture()
 def robot(cell: Cell):
-    r = cell.client("pytest-ctl")
-    r.acquire()
-    if r.state()["state"] in ("estop", "error_stop"):
-        r.reset()
-    if r.state()["state"] == "disabled":
-        r.enable()
+    r = cell.operator("pytest-ctl")
     yield r
     r.close()
-
-
-def drive_pid(cell: Cell, axis: str) -> int:
-    out = subprocess.run(["pgrep", "-f", f"server.cli drive .*{cell.endpoint}.* --axis {axis} "],
-                         capture_output=True, text=True).stdout.split()
-    assert out, f"no drive process for {axis}"
-    return int(out[0])
 
 
 def trace_array(csv_text: str) -> tuple[list[str], np.ndarray]:
@@ -76,7 +63,7 @@ def test_killed_drive_stops_the_others_within_limits_and_reset_recovers(
     moving = robot.move(type="ptp", frame="ACS", target=TARGET, speed=0.5, wait=False)
     assert wait_for(lambda: robot.state()["state"] == "moving", 2.0)
     time.sleep(0.6)
-    os.kill(drive_pid(cell, "th2"), signal.SIGKILL)
+    os.kill(cell.drive_pid("th2"), signal.SIGKILL)
     killed = time.monotonic()
     assert wait_for(lambda: robot.state()["state"] == "error_stop", 1.0)
     assert time.monotonic() - killed < 0.5

@@ -9,7 +9,6 @@ from __future__ import annotations
 import io
 import os
 import signal
-import subprocess
 import time
 
 import numpy as np
@@ -36,21 +35,9 @@ def cell(tmp_path_factory: pytest.TempPathFactory):
 
 @pytest.fixture()
 def robot(cell: Cell):
-    r = cell.client("pytest-faults")
-    r.acquire()
-    if r.state()["state"] in ("estop", "error_stop"):
-        r.reset()
-    if r.state()["state"] == "disabled":
-        r.enable()
+    r = cell.operator("pytest-faults")
     yield r
     r.close()
-
-
-def _drive_pid(cell: Cell, axis: str) -> int:
-    out = subprocess.run(["pgrep", "-f", f"server.cli drive .*{cell.endpoint}.* --axis {axis} "],
-                         capture_output=True, text=True).stdout.split()
-    assert out, f"no drive process for {axis}"
-    return int(out[0])
 
 
 def _start_move(robot: Agebot) -> None:
@@ -102,7 +89,7 @@ def _reset_to_standby(robot: Agebot) -> None:
 def test_frozen_drive_is_lost_within_its_timeout_and_the_cell_recovers(cell: Cell,
                                                                       robot: Agebot) -> None:
     _start_move(robot)
-    pid = _drive_pid(cell, "th3")
+    pid = cell.drive_pid("th3")
     os.kill(pid, signal.SIGSTOP)
     frozen = time.monotonic()
     try:
