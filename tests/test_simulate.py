@@ -72,15 +72,6 @@ def test_trace_analysis_finds_following_errors_and_violations() -> None:
     assert any(v["kind"] == "velocity" and v["axis"] == "d1" for v in bad["violations"])
 
 
-def _stack_ready() -> bool:
-    from agebot_core.planning import Interpolator
-
-    # the controller drives the interpolator through reset(q)/run(program)
-    return hasattr(Interpolator, "run")
-
-
-@pytest.mark.skipif(not _stack_ready(), reason="the controller and the planner's "
-                    "Interpolator do not fit together yet (controller calls reset(q)/run())")
 def test_a_small_recipe_runs_through_the_stack(tmp_path: Path) -> None:
     recipe = tmp_path / "small.yaml"
     recipe.write_text(SMALL, encoding="utf-8")
@@ -89,7 +80,7 @@ def test_a_small_recipe_runs_through_the_stack(tmp_path: Path) -> None:
                           "--report", str(report_path), "--trace", str(trace_path)])
     assert code == 0
     report = json.loads(report_path.read_text())
-    assert report["limit_violations"] == 0 and report["outcome"] == "done"
+    assert report["limit_violations"] == 0 and report["outcome"] == "completed"
     assert report["cycle_time_s"] > 2.0 and report["real_time_factor"] > 1.0
     assert set(report["max_following_error"]) == {f"{a}_ferr_{u}" for a, u in zip(
         ("d1", "th1", "th2", "th3", "l1", "l2", "l3"),

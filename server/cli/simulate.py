@@ -258,7 +258,7 @@ def simulate(args: argparse.Namespace, check: CheckReport) -> dict[str, Any]:
     chambers = progress.chamber_times(sim_time) or dict(check.chambers)
     return {
         "recipe": check.recipe,
-        "outcome": result.get("outcome", "done"),
+        "outcome": result.get("outcome", "completed"),
         "cycle_time_s": sim_time,
         "chambers": chambers,
         "estimated_cycle_time_s": check.cycle_time_s,
@@ -326,5 +326,5 @@ def main(argv: list[str]) -> int:
     ferr = ", ".join(f"{k.split('_ferr_')[0]} {v:.3g}" for k, v in
                      report["max_following_error"].items())
     print(f"  max following error (mm, deg): {ferr}")
-    ok = report["outcome"] == "done" and report["limit_violations"] == 0
+    ok = report["outcome"] == "completed" and report["limit_violations"] == 0
     return 0 if ok else 1
