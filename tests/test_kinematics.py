@@ -252,3 +252,44 @@ def test_pm_forward_reports_impossible_lengths() -> None:
     with pytest.raises(KinematicsError, match="PM forward kinematics failed"):
         pm_forward([0.3, -0.1, 0.3])
     assert pm_forward_codes([0.3, -0.1, 0.3]).status != 0
+
+
+def _ik_by_formulas(x: list[float], p: RobotParams, elbow: int) -> tuple[list[float], int]:
+    """The single-pose IK composed from the shared xp formulas (the reference)."""
+    from agebot_core.kinematics._xp import SCALAR
+    from agebot_core.kinematics.pm import pm_inverse_xp, pm_status_xp
+    from agebot_core.kinematics.sm import sm_inverse_xp
+
+    d1, t1, t2, t3, c2 = sm_inverse_xp(x[0], x[1], x[2], x[3], p, elbow, SCALAR)
+    if c2 > 1.0 or c2 < -1.0:
+        return [0.0] * 7, int(KinStatus.UNREACHABLE_SM)
+    lengths, margins, discs, _ = pm_inverse_xp(x[4], x[5], x[6], p, SCALAR)
+    status = int(pm_status_xp(margins, discs, p, SCALAR))
+    if status:
+        return [0.0] * 7, status
+    theta = [d1, t1, t2, t3, *lengths]
+    bad = any(v < lo - 1e-12 or v > hi + 1e-12
+              for v, (lo, hi) in zip(theta, p.position_limits, strict=True))
+    return theta, int(KinStatus.JOINT_LIMIT) if bad else 0
+
+
+def test_inlined_scalar_ik_equals_the_shared_formulas() -> None:
+    from agebot_core.kinematics.robot import _ik_scalar
+
+    rng = np.random.default_rng(5)
+    n = 3000
+    seen = set()
+    for params in (P, WIDE_STROKES, replace(P, psi=math.radians(-40.0))):
+        arm, _ = sm_forward(np.column_stack([rng.uniform(-0.5, 6.5, n),
+                                             rng.uniform(-3.0, 3.0, (n, 3))]), params)
+        xs = np.column_stack([arm[:, :3] + rng.normal(0.0, 0.3, (n, 3)), arm[:, 3],
+                              rng.uniform(-2.0, 2.0, (n, 3))])
+        # a sweep of gamma through the thin near-singular band before the wrist cannot close
+        band = [[-1.2, 0.8, 2.0, 1.5, 0.0, 0.0, g] for g in np.linspace(0.0, -1.2, 2401)]
+        for elbow in (1, -1):
+            for x in xs.tolist() + band:
+                got = _ik_scalar(x, params, elbow)
+                assert got == _ik_by_formulas(x, params, elbow)
+                seen.add(got[1])
+    assert seen == {0, int(KinStatus.UNREACHABLE_SM), int(KinStatus.UNREACHABLE_PM),
+                    int(KinStatus.SINGULAR_PM), int(KinStatus.JOINT_LIMIT)}

@@ -13,6 +13,7 @@ takes the rest of the orientation.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -45,23 +46,87 @@ def _validated(values: np.ndarray | list[float] | tuple[float, ...], field: str)
     return arr
 
 
+def _all_finite(values: list[float]) -> bool:
+    """True when no value is NaN or infinite (one sum on the usual, finite, path)."""
+    return math.isfinite(sum(values)) or all(math.isfinite(v) for v in values)
+
+
 def elbow_of(theta: np.ndarray | list[float]) -> int:
     """Elbow branch of a joint vector: +1 when ``sin(th2) >= 0``, else -1."""
     return 1 if math.sin(float(np.asarray(theta, dtype=float).reshape(-1, 7)[0, 2])) >= 0 else -1
 
 
+_UNREACHABLE_SM = int(KinStatus.UNREACHABLE_SM)
+_UNREACHABLE_PM = int(KinStatus.UNREACHABLE_PM)
+_SINGULAR_PM = int(KinStatus.SINGULAR_PM)
+_JOINT_LIMIT = int(KinStatus.JOINT_LIMIT)
+_IK_CONSTANTS: dict[int, tuple[Any, ...]] = {}
+
+
+def _ik_constants(p: RobotParams) -> tuple[Any, ...]:
+    """Per-parameter constants of :func:`_ik_scalar`, computed once per ``RobotParams``."""
+    c = _IK_CONSTANTS.get(id(p))
+    if c is None or c[0] is not p:  # the entry keeps p alive, so an id is never reused
+        if len(_IK_CONSTANTS) >= 64:
+            _IK_CONSTANTS.clear()
+        lim = tuple(v for lo, hi in p.position_limits
+                    for v in (lo - _LIMIT_EPS, hi + _LIMIT_EPS))
+        c = (p, p.L1, p.L2 * p.L2, p.L3 * p.L3, p.L2, p.L3, p.L4, p.L5, 2.0 * p.L2 * p.L3,
+             p.l * p.l, p.v, p.singular_margin * p.l, *p.pm_links, lim)
+        _IK_CONSTANTS[id(p)] = c
+    return c
+
+
 def _ik_scalar(x: list[float], p: RobotParams, elbow: int) -> tuple[list[float], int]:
-    d1, t1, t2, t3, c2 = sm_inverse_xp(x[0], x[1], x[2], x[3], p, elbow, SCALAR)
+    """Single-pose IK on Python floats: ``(theta, status)``; ``x`` must be finite.
+
+    The formulas of :func:`sm_inverse_xp`, :func:`pm_inverse_xp` and :func:`pm_status_xp`,
+    inlined with the same operations in the same order (so the results are identical, a test
+    checks it): the 2 kHz loop and the PTP planner call this every time.
+    """
+    (_, l1, l22, l33, l2, l3, l4, l5, den, ll, v, thr, (b1x, b1y, d1x, d1y),
+     (b2x, b2y, d2x, d2y), (b3x, b3y, d3x, d3y), lim) = _ik_constants(p)
+    px, py, pz, phi, a, b, g = x
+    sin, cos, atan2, sqrt = math.sin, math.cos, math.atan2, math.sqrt
+    sphi, cphi = sin(phi), cos(phi)
+    wx = l5 * sphi + py - l1 - l4 * cphi
+    wy = -l5 * cphi - px - l4 * sphi
+    c2 = (wx * wx + wy * wy - l22 - l33) / den
     if c2 > 1.0 or c2 < -1.0:
-        return [0.0] * 7, int(KinStatus.UNREACHABLE_SM)
-    lengths, margins, discs, _ = pm_inverse_xp(x[4], x[5], x[6], p, SCALAR)
-    status = pm_status_xp(margins, discs, p, SCALAR)
-    if status:
-        return [0.0] * 7, int(status)
-    theta = [d1, t1, t2, t3, lengths[0], lengths[1], lengths[2]]
-    for value, (lo, hi) in zip(theta, p.position_limits, strict=True):
-        if value < lo - _LIMIT_EPS or value > hi + _LIMIT_EPS:
-            return theta, int(KinStatus.JOINT_LIMIT)
+        return [0.0] * 7, _UNREACHABLE_SM
+    r = 1.0 - c2 * c2
+    s2 = elbow * sqrt(r if r > 0.0 else 0.0)
+    t2 = atan2(s2, c2)
+    k1 = l2 + l3 * c2
+    k2 = l3 * s2
+    t1 = atan2(-k2 * wx + k1 * wy, k1 * wx + k2 * wy)
+    u = phi - t1 - t2
+    t3 = atan2(sin(u), cos(u))
+    sa, ca, sb, cb, sg, cg = sin(a), cos(a), sin(b), cos(b), sin(g), cos(g)
+    r0, r1 = cb * cg, -cb * sg
+    r3, r4 = ca * sg + sa * sb * cg, ca * cg - sa * sb * sg
+    r6, r7 = sa * sg - ca * sb * cg, sa * cg + ca * sb * sg
+    bdx = r0 * d1x + r1 * d1y - b1x
+    bdy = r3 * d1x + r4 * d1y - b1y
+    e1 = ll - bdx * bdx - bdy * bdy
+    bdx = r0 * d2x + r1 * d2y - b2x
+    bdy = r3 * d2x + r4 * d2y - b2y
+    e2 = ll - bdx * bdx - bdy * bdy
+    bdx = r0 * d3x + r1 * d3y - b3x
+    bdy = r3 * d3x + r4 * d3y - b3y
+    e3 = ll - bdx * bdx - bdy * bdy
+    if e1 < 0.0 or e2 < 0.0 or e3 < 0.0:
+        return [0.0] * 7, _UNREACHABLE_PM
+    h1, h2, h3 = sqrt(e1), sqrt(e2), sqrt(e3)
+    if h1 < thr or h2 < thr or h3 < thr:
+        return [0.0] * 7, _SINGULAR_PM
+    theta = [pz, t1, t2, t3, v + (r6 * d1x + r7 * d1y) - h1, v + (r6 * d2x + r7 * d2y) - h2,
+             v + (r6 * d3x + r7 * d3y) - h3]
+    q0, q1, q2, q3, q4, q5, q6 = theta
+    if (q0 < lim[0] or q0 > lim[1] or q1 < lim[2] or q1 > lim[3] or q2 < lim[4]
+            or q2 > lim[5] or q3 < lim[6] or q3 > lim[7] or q4 < lim[8] or q4 > lim[9]
+            or q5 < lim[10] or q5 > lim[11] or q6 < lim[12] or q6 > lim[13]):
+        return theta, _JOINT_LIMIT
     return theta, 0
 
 
@@ -99,7 +164,7 @@ def inverse_kinematics_codes(x: np.ndarray | list[float], p: RobotParams = DEFAU
         raise KinematicsError(f"X has shape {arr.shape}, expected (..., 7)", KinStatus.INVALID)
     if arr.ndim == 1:
         vals = arr.tolist()
-        if not all(math.isfinite(v) for v in vals):
+        if not _all_finite(vals):
             return np.zeros(7), np.array(int(KinStatus.INVALID))
         theta_list, code = _ik_scalar(vals, p, elbow)
         return np.array(theta_list), np.array(code)
