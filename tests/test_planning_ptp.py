@@ -138,6 +138,42 @@ def test_bad_targets_are_refused_before_motion() -> None:
         resolve_target(q0, "PCS")
 
 
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")  # 1e308 m in mm
+def test_non_finite_input_is_refused_naming_the_field() -> None:
+    q0 = inverse_kinematics([-1.3, 0.7, 1.5, math.pi / 2, 0.0, 0.0, 0.0])
+    bad = q0.copy()
+    bad[3] = math.nan
+    with pytest.raises(PlanningError, match=r"current_position\[3\] = nan is not a finite"):
+        plan_ptp(bad, q0)
+    with pytest.raises(PlanningError, match=r"target_position\[3\] = nan is not a finite"):
+        plan_ptp(q0, bad)
+    with pytest.raises(PlanningError, match=r"current_velocity\[0\] = inf is not a finite"):
+        plan_ptp(q0, q0, current_velocity=[math.inf, *[0.0] * 6])
+    with pytest.raises(PlanningError, match=r"target\[6\] = -inf is not a finite"):
+        plan_ptp_to(q0, [-1.1, 0.9, 2.5, math.pi / 2, 0.0, 0.0, -math.inf], "MCS")
+    with pytest.raises(PlanningError, match=r"current_position\[3\] = nan is not a finite"):
+        plan_ptp_to(bad, [-1.1, 0.9, 2.5, math.pi / 2, 0.0, 0.0, 0.0], "MCS")
+    # huge but finite values overflow a sum: they are still numbers, refused by the range
+    with pytest.raises(PlanningError, match=r"target: d1 = .* mm is outside 0\.\.6000 mm"):
+        plan_ptp(q0, [1e308, 1e308, 0.0, 0.0, 0.06, 0.06, 0.06])
+
+
+def test_the_elbow_branch_is_kept_or_taken_as_given() -> None:
+    x1 = np.array([-1.1, 0.9, 2.5, math.pi / 2, 0.1, -0.05, 0.2])
+    for elbow in (1, -1):
+        q0 = inverse_kinematics([-1.3, 0.7, 1.5, math.pi / 2, 0.0, 0.0, 0.0], elbow=elbow)
+        kept = plan_ptp_to(q0, x1, "MCS")
+        assert np.sign(math.sin(kept.target_position[2])) == elbow
+        np.testing.assert_array_equal(kept.target_position, inverse_kinematics(x1, elbow=elbow))
+        assert kept.duration == plan_ptp(q0, kept.target_position).duration
+        other = plan_ptp_to(q0, x1, "MCS", elbow=-elbow)
+        assert np.sign(math.sin(other.target_position[2])) == -elbow
+    with pytest.raises(PlanningError, match=r"elbow = 0 must be \+1 or -1"):
+        plan_ptp_to(q0, x1, "MCS", elbow=0)
+    with pytest.raises(PlanningError, match=r"elbow = 2 must be \+1 or -1"):
+        resolve_target(x1, "MCS", elbow=2)
+
+
 @settings(max_examples=30, deadline=None)
 @given(unit7, signed7, signed7)
 def test_brake_is_the_fastest_stop_within_limits(a: list[float], v: list[float],

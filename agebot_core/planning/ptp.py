@@ -25,12 +25,8 @@ from ruckig import (
 
 from agebot_core.errors import PlanningError
 from agebot_core.frames import Frame, x_to_mcs
-from agebot_core.kinematics import (
-    elbow_of,
-    explain_ik,
-    inverse_kinematics_codes,
-    limit_message,
-)
+from agebot_core.kinematics import explain_ik, limit_message
+from agebot_core.kinematics.robot import _ik_scalar
 from agebot_core.params import DEFAULT_PARAMS, RobotParams
 
 _SYNC = {"time": Synchronization.Time, "phase": Synchronization.Phase,
@@ -72,21 +68,67 @@ class PtpTrajectory:
                 np.array([r[2] for r in rows]))
 
 
-def _state(name: str, value: np.ndarray | list[float] | None) -> np.ndarray:
+_F64 = np.dtype(float)
+_LIMIT_EPS = 1e-12  # as the kinematics' joint-limit check
+_LIMITS: dict[int, tuple] = {}
+
+
+def _vec(name: str, value: np.ndarray | list[float] | None) -> list[float]:
+    """Seven finite floats as a list (zeros when None); Python floats feed ruckig fastest."""
     if value is None:
-        return np.zeros(7)
-    arr = np.asarray(value, dtype=float).reshape(-1)
-    if arr.size != 7:
-        raise PlanningError(f"{name} has {arr.size} values, expected 7")
-    if not np.all(np.isfinite(arr)):
-        k = int(np.flatnonzero(~np.isfinite(arr))[0])
-        raise PlanningError(f"{name}[{k}] = {float(arr[k])!r} is not a finite number")
-    return arr
+        return [0.0] * 7
+    if type(value) is np.ndarray and value.dtype is _F64 and value.ndim == 1:
+        vals = value.tolist()
+    else:
+        vals = np.asarray(value, dtype=float).reshape(-1).tolist()
+    if len(vals) != 7:
+        raise PlanningError(f"{name} has {len(vals)} values, expected 7")
+    if not math.isfinite(sum(vals)):  # NaN and inf propagate; an overflow is checked below
+        for k, v in enumerate(vals):
+            if not math.isfinite(v):
+                raise PlanningError(f"{name}[{k}] = {v!r} is not a finite number")
+    return vals
+
+
+def _state(name: str, value: np.ndarray | list[float] | None) -> np.ndarray:
+    return np.array(_vec(name, value))
+
+
+def _limits(p: RobotParams) -> tuple:
+    """``(p, vmax, amax, jmax, pmin, pmax, ranges)`` of ``p`` as lists, made once per params.
+
+    ``ranges`` holds ``(lo - eps, hi + eps)`` per joint for the target check.
+    """
+    c = _LIMITS.get(id(p))
+    if c is None or c[0] is not p:  # the entry keeps p alive, so an id is never reused
+        if len(_LIMITS) >= 64:
+            _LIMITS.clear()
+        c = (p, p.max_velocity.tolist(), p.max_acceleration.tolist(), p.max_jerk.tolist(),
+             p.min_position.tolist(), p.max_position.tolist(),
+             tuple((lo - _LIMIT_EPS, hi + _LIMIT_EPS) for lo, hi in p.position_limits))
+        _LIMITS[id(p)] = c
+    return c
+
+
+def _check_target(target: list[float], p: RobotParams) -> None:
+    for v, (lo, hi) in zip(target, _limits(p)[6], strict=True):
+        if v < lo or v > hi:
+            raise PlanningError(f"target: {limit_message(target, p)}")
 
 
 def scaled_limits(p: RobotParams, speed: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Axis velocity, acceleration and jerk limits scaled in time by ``speed`` (0, 1]."""
     return p.max_velocity * speed, p.max_acceleration * speed**2, p.max_jerk * speed**3
+
+
+def _check_options(speed: float, synchronization: str) -> None:
+    if (isinstance(speed, bool) or not isinstance(speed, int | float) or not math.isfinite(speed)
+            or not 0.0 < speed <= 1.0):
+        raise PlanningError(f"speed = {speed!r} must be in (0, 1] (a fraction of the axis "
+                            "velocity limits)")
+    if synchronization not in _SYNC:
+        raise PlanningError(f"synchronization = {synchronization!r} must be one of "
+                            f"{', '.join(_SYNC)}")
 
 
 def plan_ptp(current_position: np.ndarray | list[float],
@@ -121,35 +163,49 @@ def plan_ptp(current_position: np.ndarray | list[float],
         PlanningError: bad input, a target outside a joint limit, a zero or negative speed, or
             a trajectory that would leave the joint range on its way.
     """
-    if (isinstance(speed, bool) or not isinstance(speed, int | float) or not math.isfinite(speed)
-            or not 0.0 < speed <= 1.0):
-        raise PlanningError(f"speed = {speed!r} must be in (0, 1] (a fraction of the axis "
-                            "velocity limits)")
-    if synchronization not in _SYNC:
-        raise PlanningError(f"synchronization = {synchronization!r} must be one of "
-                            f"{', '.join(_SYNC)}")
-    start = _state("current_position", current_position)
-    target = _state("target_position", target_position)
-    msg = limit_message(target, p)
-    if msg is not None:
-        raise PlanningError(f"target: {msg}")
-    vmax, amax, jmax = scaled_limits(p, speed)
+    _check_options(speed, synchronization)
+    start = _vec("current_position", current_position)
+    target = _vec("target_position", target_position)
+    _check_target(target, p)
+    return _plan(start, target, p, current_velocity, current_acceleration, target_velocity,
+                 target_acceleration, speed, synchronization, max_velocity, dt)
+
+
+def _plan(start: list[float], target: list[float], p: RobotParams,
+          current_velocity: np.ndarray | list[float] | None,
+          current_acceleration: np.ndarray | list[float] | None,
+          target_velocity: np.ndarray | list[float] | None,
+          target_acceleration: np.ndarray | list[float] | None,
+          speed: float, synchronization: str, max_velocity: np.ndarray | None,
+          dt: float | None) -> PtpTrajectory:
+    """:func:`plan_ptp` once ``start`` and ``target`` are checked (finite, target in range)."""
+    _, vmax, amax, jmax, pmin, pmax, _ = _limits(p)
+    if speed != 1.0:
+        s2, s3 = speed**2, speed**3
+        vmax = [v * speed for v in vmax]
+        amax = [a * s2 for a in amax]
+        jmax = [j * s3 for j in jmax]
     if max_velocity is not None:
-        vmax = np.asarray(max_velocity, dtype=float)
-    inp = InputParameter(7)
+        vmax = np.asarray(max_velocity, dtype=float).reshape(-1).tolist()
+    inp = InputParameter(7)  # a fresh one: its defaults are zero states and time sync
     inp.current_position = start
-    inp.current_velocity = _state("current_velocity", current_velocity)
-    inp.current_acceleration = _state("current_acceleration", current_acceleration)
-    tv = _state("target_velocity", target_velocity)
+    if current_velocity is not None:
+        inp.current_velocity = _vec("current_velocity", current_velocity)
+    if current_acceleration is not None:
+        inp.current_acceleration = _vec("current_acceleration", current_acceleration)
     inp.target_position = target
-    inp.target_velocity = tv
-    inp.target_acceleration = _state("target_acceleration", target_acceleration)
+    tv = _vec("target_velocity", target_velocity)
+    if target_velocity is not None:
+        inp.target_velocity = tv
+    if target_acceleration is not None:
+        inp.target_acceleration = _vec("target_acceleration", target_acceleration)
     inp.max_velocity = vmax
     inp.max_acceleration = amax
     inp.max_jerk = jmax
-    inp.min_position = p.min_position
-    inp.max_position = p.max_position
-    inp.synchronization = _SYNC[synchronization]
+    inp.min_position = pmin
+    inp.max_position = pmax
+    if synchronization != "time":
+        inp.synchronization = _SYNC[synchronization]
     if dt is not None:
         inp.duration_discretization = DurationDiscretization.Discrete
     traj = Trajectory(7)
@@ -157,13 +213,36 @@ def plan_ptp(current_position: np.ndarray | list[float],
     if res == Result.ErrorPositionalLimits:
         raise PlanningError("the PTP from the current motion would leave the joint range on "
                             "its way (start velocity too high to stop inside the limits)")
-    if res not in (Result.Working, Result.Finished):
+    if res != Result.Working and res != Result.Finished:
         if synchronization == "phase":
-            return plan_ptp(start, target, p, current_velocity, current_acceleration,
-                            target_velocity, target_acceleration, speed, "time", max_velocity,
-                            dt)
+            return _plan(start, target, p, current_velocity, current_acceleration,
+                         target_velocity, target_acceleration, speed, "time", max_velocity, dt)
         raise PlanningError(f"ruckig could not plan the PTP ({res.name})")
-    return PtpTrajectory(traj, float(traj.duration), target, tv)
+    return PtpTrajectory(traj, traj.duration, np.array(target), np.array(tv))
+
+
+def _resolve(values: list[float], frame: str, p: RobotParams, pcs: Frame | None,
+             elbow: int) -> list[float]:
+    """:func:`resolve_target` on checked (finite) values, as a list."""
+    if frame == "ACS":
+        _check_target(values, p)
+        return values
+    if frame == "PCS":
+        if pcs is None:
+            raise PlanningError("frame = 'PCS' needs a pcs frame")
+        values = _vec("target", x_to_mcs(np.array(values), pcs))
+    elif frame != "MCS":
+        raise PlanningError(f"frame = {frame!r} must be one of ACS, MCS, PCS")
+    theta, code = _ik_scalar(values, p, elbow)
+    if code:
+        raise PlanningError(f"target {explain_ik(np.array(values), p, elbow, code)}")
+    return theta
+
+
+def _elbow(elbow: int) -> int:
+    if elbow not in (1, -1):
+        raise PlanningError(f"elbow = {elbow!r} must be +1 or -1")
+    return elbow
 
 
 def resolve_target(target: np.ndarray | list[float], frame: str = "ACS",
@@ -173,25 +252,9 @@ def resolve_target(target: np.ndarray | list[float], frame: str = "ACS",
 
     Raises:
         PlanningError: an unreachable pose (the message says "unreachable"), a singular wrist,
-            a joint limit, or a bad frame.
+            a joint limit, or a bad frame or elbow.
     """
-    values = _state("target", target)
-    if frame == "ACS":
-        msg = limit_message(values, p)
-        if msg is not None:
-            raise PlanningError(f"target: {msg}")
-        return values
-    if frame == "PCS":
-        if pcs is None:
-            raise PlanningError("frame = 'PCS' needs a pcs frame")
-        values = x_to_mcs(values, pcs)
-    elif frame != "MCS":
-        raise PlanningError(f"frame = {frame!r} must be one of ACS, MCS, PCS")
-    theta, status = inverse_kinematics_codes(values, p, elbow)
-    code = int(status)
-    if code:
-        raise PlanningError(f"target {explain_ik(values, p, elbow, code)}")
-    return theta
+    return np.array(_resolve(_vec("target", target), frame, p, pcs, _elbow(elbow)))
 
 
 def plan_ptp_to(current_position: np.ndarray, target: np.ndarray | list[float],
@@ -205,11 +268,13 @@ def plan_ptp_to(current_position: np.ndarray, target: np.ndarray | list[float],
     Raises:
         PlanningError: as :func:`resolve_target` and :func:`plan_ptp`.
     """
-    start = _state("current_position", current_position)
-    branch = elbow_of(start) if elbow is None else elbow
-    goal = resolve_target(target, frame, p, pcs, branch)
-    return plan_ptp(start, goal, p, current_velocity, current_acceleration, speed=speed,
-                    synchronization=synchronization)
+    _check_options(speed, synchronization)
+    start = _vec("current_position", current_position)
+    # the current branch as kinematics.elbow_of, on the float
+    branch = (1 if math.sin(start[2]) >= 0 else -1) if elbow is None else _elbow(elbow)
+    goal = _resolve(_vec("target", target), frame, p, pcs, branch)
+    return _plan(start, goal, p, current_velocity, current_acceleration, None, None, speed,
+                 synchronization, None, None)
 
 
 def plan_velocity(current_position: np.ndarray, current_velocity: np.ndarray | None,
