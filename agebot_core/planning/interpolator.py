@@ -30,7 +30,8 @@ import numpy as np
 
 from agebot_core.errors import PlanningError
 from agebot_core.frames import Frame, x_to_mcs
-from agebot_core.kinematics import elbow_of, forward_kinematics, inverse_kinematics_codes
+from agebot_core.kinematics import elbow_of, forward_kinematics
+from agebot_core.kinematics.robot import _all_finite, _ik_scalar
 from agebot_core.params import DEFAULT_PARAMS, RobotParams
 from agebot_core.planning.blend import CompositePath
 from agebot_core.planning.feedrate import (
@@ -99,6 +100,22 @@ class Setpoint:
     segment: int
     """Program segment being executed (-1 when none)."""
 
+    @classmethod
+    def _of(cls, position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray,
+            status: InterpStatus, segment: int) -> Setpoint:
+        """The same as the constructor without its per-field ``object.__setattr__`` (~2 us)."""
+        sp = _new_object(cls)
+        d = sp.__dict__
+        d["position"] = position
+        d["velocity"] = velocity
+        d["acceleration"] = acceleration
+        d["status"] = status
+        d["segment"] = segment
+        return sp
+
+
+_new_object = object.__new__
+
 
 @dataclass(frozen=True)
 class Progress:
@@ -149,6 +166,8 @@ class _CpBlock:
     entry_s: float = 0.0
     entry_v: float = 0.0
     gen: FeedrateGenerator | None = None
+    fixed_segment: int | None = None
+    """The segment of a block of one piece (no blend): no per-cycle look-up."""
 
 
 @dataclass(eq=False)
@@ -182,6 +201,31 @@ def _point_to_mcs(values: tuple[float, ...], frame: str, pcs: Frame | None) -> n
 def _vector_to_mcs(values: tuple[float, ...], frame: str, pcs: Frame | None) -> np.ndarray:
     vec = np.asarray(values, dtype=float)
     return pcs.matrix[:3, :3] @ vec if frame == "PCS" and pcs is not None else vec
+
+
+def _cp_state(tab: PathTable, s: float, v: float, a: float
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(X, theta, dtheta, ddtheta)`` at the path state ``s`` [m], ``v`` [m/s], ``a`` [m/s^2].
+
+    :meth:`PathTable.evaluate` with the chain rule ``dtheta = theta' v`` and
+    ``ddtheta = theta'' v^2 + theta' a`` folded into the basis: two small matrix products
+    per cycle instead of a product and five vector operations.
+    """
+    ds = tab.ds
+    u = s / ds
+    i = min(max(int(u), 0), tab.x_coef.shape[0] - 1)
+    t = min(max(u - i, 0.0), 1.0)
+    t2 = t * t
+    t3 = t2 * t
+    w1 = v / ds
+    w2 = (v * v) / (ds * ds)
+    wa = a / ds
+    basis = np.array([[1.0, t, t2, t3, t3 * t, t3 * t2],
+                      [0.0, w1, 2 * t * w1, 3 * t2 * w1, 4 * t3 * w1, 5 * t3 * t * w1],
+                      [0.0, wa, 2 * t * wa + 2.0 * w2, 3 * t2 * wa + 6 * t * w2,
+                       4 * t3 * wa + 12 * t2 * w2, 5 * t3 * t * wa + 20 * t3 * w2]])
+    qq = basis @ tab.q_coef[i]
+    return basis[0] @ tab.x_coef[i], qq[0], qq[1], qq[2]
 
 
 def _with_index(exc: PlanningError, k: int, seg: Segment) -> PlanningError:
@@ -347,7 +391,9 @@ class _Compiler:
                     break
             at.append((s_mark, seg, ev))
         at.sort(key=lambda e: e[0])
-        self.blocks.append(_CpBlock(seg_of[0], path, table, seg_of, at))
+        single = len(path.items) == 1 and path.items[0].next_piece is None
+        self.blocks.append(_CpBlock(seg_of[0], path, table, seg_of, at,
+                                    fixed_segment=path.items[0].segment if single else None))
         self.q = table.q_nodes[-1].copy()
         self.x = table.x_nodes[-1].copy()
 
@@ -418,6 +464,7 @@ class Interpolator:
         self._brake: PtpTrajectory | None = None
         self._brake_t = 0.0
         self._events: list[FiredEvent] = []
+        self._retired: list[_Block] = []
         self._end_q = self.q.copy()
         self._count = 0
         self._jog_target: np.ndarray | None = None
@@ -445,6 +492,8 @@ class Interpolator:
         blocks, end = compile_program(program, start, self.p, self.margins,
                                       self.tcp_velocity_limit, self._count)
         self._count += len(MotionProgram.of(program).segments)
+        self._release()
+        self._prepare(blocks)
         self._blocks.extend(blocks)
         self._end_q = end
         if self.status in (InterpStatus.IDLE, InterpStatus.ERROR) and blocks:
@@ -466,6 +515,8 @@ class Interpolator:
         here = self._end_q if self.busy else self.q
         if not np.allclose(here, start, atol=1e-9, rtol=0.0):
             raise PlanningError("the robot moved since the program was planned: plan it again")
+        self._release()
+        self._prepare(blocks)
         self._blocks.extend(blocks)
         self._end_q = np.asarray(end, dtype=float).copy()
         if self.status in (InterpStatus.IDLE, InterpStatus.ERROR) and blocks:
@@ -491,8 +542,10 @@ class Interpolator:
         blocks, end = compile_program(prog, self.q, self.p, self.margins,
                                       self.tcp_velocity_limit, self._count)
         self._count += len(prog.segments)
+        self._prepare(blocks)
+        self._retire(queue=True)
+        self._release(at_rest=not moving)
         self._blocks = deque(blocks)
-        self._active = None
         self._brake = None
         self._paused = self._stopping = False
         self._jog_target = None
@@ -527,8 +580,7 @@ class Interpolator:
 
     def estop(self) -> None:
         """E-stop (category 1): every axis brakes as fast as its limits allow; latched."""
-        self._blocks.clear()
-        self._active = None
+        self._retire(queue=True)
         self._jog_target = None
         self._paused = self._stopping = False
         self._brake = plan_velocity(self.q, self.qd, self.qdd, np.zeros(7), self.p, "none")
@@ -538,9 +590,9 @@ class Interpolator:
     def reset(self) -> None:
         """Clear an E-stop or an error once at rest; the queue is empty afterwards."""
         if self.status in (InterpStatus.ESTOP, InterpStatus.ERROR) and self._brake is None:
-            self._blocks.clear()
-            self._active = None
+            self._retire(queue=True)
             self.status = InterpStatus.IDLE
+            self._release()
             self.error = ""
             self._end_q = self.q.copy()
 
@@ -603,7 +655,7 @@ class Interpolator:
     # -- the cycle ------------------------------------------------------------------------------
 
     def _setpoint(self, segment: int) -> Setpoint:
-        return Setpoint(self.q, self.qd, self.qdd, self.status, segment)
+        return Setpoint._of(self.q, self.qd, self.qdd, self.status, segment)
 
     def _hold(self) -> None:
         self.qd = np.zeros(7)
@@ -611,8 +663,7 @@ class Interpolator:
 
     def _fail(self, message: str) -> Setpoint:
         self.error = message
-        self._blocks.clear()
-        self._active = None
+        self._retire(queue=True)
         # bring what moves to rest in a synchronized, jerk-limited way
         if np.any(np.abs(self.qd) > 1e-9) or np.any(np.abs(self.qdd) > 1e-9):
             try:
@@ -658,7 +709,7 @@ class Interpolator:
                     self._end_q = self.q.copy()
                     return self._setpoint(-1)
                 if self._stopping:
-                    self._blocks.clear()
+                    self._retire(queue=True)
                     continue
                 self._active = self._blocks.popleft()
                 if not self._activate(self._active):
@@ -674,6 +725,34 @@ class Interpolator:
             if isinstance(blk, _PtpBlock):
                 return self._step_ptp(blk)
             return self._step_cp(blk)
+
+    def _retire(self, queue: bool = False) -> None:
+        """Drop the active block (and the queue when ``queue``) without freeing it here.
+
+        Freeing a CP block's tables (some 10^5 Python floats) takes milliseconds: a cycle
+        must not, so they wait in ``_retired`` for :meth:`_release`.
+        """
+        if self._active is not None:
+            self._retired.append(self._active)
+            self._active = None
+        if queue and self._blocks:
+            self._retired.extend(self._blocks)
+            self._blocks.clear()
+
+    def _release(self, at_rest: bool | None = None) -> None:
+        """Free the retired blocks from a command at rest (``at_rest`` None: when not busy).
+
+        They are freed anyway once more than 64 piled up (a queue fed while it runs).
+        """
+        rest = not self.busy if at_rest is None else at_rest
+        if self._retired and (rest or len(self._retired) > 64):
+            self._retired = []
+
+    def _prepare(self, blocks: Sequence[_Block]) -> None:
+        """Make the CP blocks' feed generators now, not in the cycle that starts them."""
+        for blk in blocks:
+            if isinstance(blk, _CpBlock) and blk.gen is None:
+                blk.gen = FeedrateGenerator(blk.table, self.dt)
 
     def _activate(self, blk: _Block) -> bool:
         """Prepare a block when it starts; False when there is nothing to do."""
@@ -753,9 +832,7 @@ class Interpolator:
         return self._setpoint(blk.segment)
 
     def _block_done(self) -> None:
-        self._active = None
-        if self._stopping and not np.any(self.qd):
-            self._blocks.clear()
+        self._retire(queue=self._stopping and not np.any(self.qd))
         if not self._blocks and not np.any(self.qd):
             self._paused = self._stopping = False
             self.status = InterpStatus.IDLE
@@ -766,8 +843,7 @@ class Interpolator:
     def _held(self, segment: int) -> Setpoint:
         """At rest inside a block: either the stop is done or we are paused."""
         if self._stopping:
-            self._blocks.clear()
-            self._active = None
+            self._retire(queue=True)
             self._stopping = False
             self._paused = False
             self.status = InterpStatus.IDLE
@@ -792,17 +868,19 @@ class Interpolator:
             raise PlanningError(f"{blk.path.describe(gen.s)} at {gen.s * 1e3:.1f} mm along the "
                                 f"path: {exc}") from None
         tab = blk.table
-        x, q_tab, q1, q2 = tab.evaluate(gen.s)
-        theta, code = inverse_kinematics_codes(x, self.p, tab.elbow)
-        self.q = theta if int(code) == 0 else q_tab
+        x, q_tab, self.qd, self.qdd = _cp_state(tab, gen.s, gen.v, gen.a)
+        xs = x.tolist()
+        self.q = q_tab
+        if _all_finite(xs):
+            theta, code = _ik_scalar(xs, self.p, tab.elbow)
+            if code == 0:
+                self.q = np.array(theta)
         self.x = x
-        v, a = gen.v, gen.a
-        self.qd = q1 * v
-        self.qdd = q2 * (v * v) + q1 * a
-        for s_mark, seg, ev in blk.events:
+        for s_mark, ev_seg, ev in blk.events:
             if s_before < s_mark <= gen.s:
-                self._events.append(FiredEvent(seg, ev, self.time))
-        seg, _ = blk.path.segment_at(gen.s)
+                self._events.append(FiredEvent(ev_seg, ev, self.time))
+        fixed = blk.fixed_segment
+        seg = fixed if fixed is not None else blk.path.segment_at(gen.s)[0]
         if status == FeedStatus.DONE:
             self.q = tab.q_nodes[-1].copy()
             self.x = tab.x_nodes[-1].copy()
