@@ -15,6 +15,16 @@ its nice. Measured here with four busy loops in other sessions: the controller w
 95 ms late (p99) and every drive tripped its setpoint watchdog within 10 s. So the cell's
 processes also raise the weight of their autogroup (``/proc/self/autogroup``), which brings
 that p99 under 1 ms.
+
+Two kinds of thread are light and on the critical path, so they get a real-time class:
+
+- the controller's loop thread (:func:`make_loop_thread_realtime`, ``SCHED_FIFO``): it
+  sleeps most of each 4 ms period. Its wake-up lateness fell from p99 4-15 ms to 0.2-0.6 ms
+  beside two busy processes;
+- the router (``serve``, ``SCHED_RR``, about 20 % of a core): it forwards every frame.
+
+Everything else (planning in the API threads, the HMI, recipe checks) stays in CFS, so the
+real-time classes stay far below the kernel's budget of 95 % of each CPU second.
 """
 
 from __future__ import annotations
@@ -24,16 +34,18 @@ import gc
 import os
 
 
-def make_realtime(priority: int = 10) -> str:
+def make_realtime(priority: int = 10, mode: str = "nice") -> str:
     """Raise the calling thread's priority (threads it starts later inherit it).
 
     Args:
-        priority: ``SCHED_RR`` priority when ``AGEBOT_SCHED=rr``.
+        priority: ``SCHED_RR`` priority in mode ``rr``.
+        mode: ``nice`` (nice -20 and its autogroup) or ``rr`` (``SCHED_RR``, reset in
+            children); ``AGEBOT_SCHED`` (``nice``, ``rr`` or ``normal``) overrides it.
 
     Returns:
         What was achieved, for the logs.
     """
-    mode = os.environ.get("AGEBOT_SCHED", "nice")
+    mode = os.environ.get("AGEBOT_SCHED", mode)
     if mode == "normal":
         return "normal (AGEBOT_SCHED=normal)"
     if mode == "rr":
@@ -48,6 +60,22 @@ def make_realtime(priority: int = 10) -> str:
     except (AttributeError, OSError):
         return "normal"
     return "nice -20" + _set_autogroup_nice()
+
+
+def make_loop_thread_realtime(priority: int) -> str:
+    """Put the calling thread (a 2 kHz loop) in ``SCHED_FIFO`` at ``priority``.
+
+    Only the loop thread: it sleeps most of each period, so it stays far below the kernel's
+    real-time budget (95 % of each second), while Zenoh's and the API's threads stay in CFS.
+    ``AGEBOT_LOOP_SCHED=normal`` (or no permission) leaves it as it is.
+    """
+    if os.environ.get("AGEBOT_LOOP_SCHED", "fifo") == "normal":
+        return "normal (AGEBOT_LOOP_SCHED=normal)"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (AttributeError, OSError) as exc:
+        return f"normal ({exc})"
+    return f"SCHED_FIFO {priority}"
 
 
 def _set_autogroup_nice(nice: int = -20) -> str:

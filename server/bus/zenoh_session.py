@@ -30,6 +30,10 @@ class SessionConfigError(ValueError):
     """A session option is wrong; the message names it."""
 
 
+TX_QUEUE_BATCHES = 16
+"""Batches a link's data-priority transmit queue holds (Zenoh's default is 2)."""
+
+
 def make_config(mode: Mode = "client", *, listen: Sequence[str] = (),
                 connect: Sequence[str] = (), user: str | None = None,
                 password: str | None = None, dictionary_file: str | Path | None = None,
@@ -66,6 +70,10 @@ def make_config(mode: Mode = "client", *, listen: Sequence[str] = (),
     cfg.insert_json5("listen/endpoints", json.dumps(listen))
     cfg.insert_json5("connect/endpoints", json.dumps(connect))
     cfg.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast_scouting)))
+    # Zenoh's default is 2 batches per priority queue, waiting 1 ms for room before dropping:
+    # seven express setpoint frames (one batch each) put at once lost the last five whenever
+    # the transmit thread ran 1 ms late, measured as whole frames missing at th3..th7.
+    cfg.insert_json5("transport/link/tx/queue/size/data", json.dumps(TX_QUEUE_BATCHES))
     if user is not None:
         cfg.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
         cfg.insert_json5("transport/auth/usrpwd/password", json.dumps(password))

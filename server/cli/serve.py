@@ -119,7 +119,7 @@ class Supervisor:
         secure = load_profile(Path(a.secure)) if a.secure else None
         credentials: dict[str, Any] = credentials_for(secure, "controller") if secure else {}
         if not a.virtual_time:
-            make_realtime(30)  # the router carries every message of the cell
+            make_realtime(30, "rr")  # the router carries every message of the cell
         if not a.connect:
             router_options: dict[str, Any] = {}
             if secure:

@@ -47,6 +47,7 @@ from agebot_core.params import AXIS_NAMES, X_NAMES, RobotParams
 from agebot_core.planning import Interpolator, InterpStatus, MotionProgram, compile_program
 from agebot_core.units import joints_to_display, x_to_display
 from server.bus import codecs
+from server.bus.realtime import make_loop_thread_realtime
 from server.controller.drive_link import DriveLink
 from server.controller.jog import Jog
 from server.controller.trace import TraceRecorder
@@ -57,6 +58,8 @@ FRAME_SAMPLES_RT = 8
 """Samples per frame in real time (a frame every 4 ms, the most DESIGN.md allows)."""
 FRAME_SAMPLES_VT = codecs.MAX_VIRTUAL_SAMPLES
 """Samples per frame in virtual time (32 ms: one lockstep round trip costs ~1.5 ms)."""
+LOOP_PRIORITY = 40
+"""``SCHED_FIFO`` priority of the real-time loop thread (above the router's ``SCHED_RR`` 30)."""
 LEAD_SAMPLES = 24
 """Real time: how far the controller computes ahead of its own clock [samples] (12 ms: a
 frame period plus 8 ms of slack for late wake-ups, on top of the drives' jitter buffer)."""
@@ -135,6 +138,8 @@ class Controller:
         self.cell = cell
         self.link = link
         self.virtual_time = virtual_time
+        self.loop_scheduling = "not started"
+        """How the loop thread is scheduled (for the logs and the state)."""
         self.robot_id = robot_id
         self._on_event = on_event or (lambda event: None)
         self.state = CellState.DISABLED
@@ -289,6 +294,8 @@ class Controller:
         self.interp.x = forward_kinematics(self.interp.q, self.p)
 
     def _run(self) -> None:
+        if not self.virtual_time:
+            self.loop_scheduling = make_loop_thread_realtime(LOOP_PRIORITY)
         self._initial_sync()
         while not self._stop.is_set():
             try:
@@ -312,6 +319,7 @@ class Controller:
         t0 = now - self.sample * DT  # sample k is computed for t0 + k DT
         next_wake = now
         while not self._stop.is_set():
+            self.link.poll()
             self._drain_commands()
             now = time.monotonic()
             due = int((now - t0) / DT) + LEAD_SAMPLES
@@ -839,6 +847,7 @@ class Controller:
         return {"samples": self.sample, "frames": self.frames,
                 "jitter_p50_us": float(np.percentile(late, 50)) if late.size else None,
                 "jitter_p99_us": float(np.percentile(late, 99)) if late.size else None,
+                "jitter_max_us": float(late.max()) if late.size else None,
                 "wakeups": int(late.size)}
 
     # -- state snapshot ---------------------------------------------------------------------

@@ -5,12 +5,18 @@ from __future__ import annotations
 import threading
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import zenoh
 
 from agebot_core.params import AXIS_NAMES
 from server.bus import codecs, keys
+
+ACTUAL_QUEUE = 4096
+"""Actuals the channel holds between two polls (7 drives x 250 Hz: 4 ms brings about 7)."""
+POLL_PERIOD_S = 0.002
+"""How often :meth:`DriveLink.wait_until` takes in actuals itself while it waits [s]."""
 
 
 @dataclass
@@ -51,19 +57,35 @@ class DriveLink:
         self.index = {axis: i for i, axis in enumerate(axes)}
         self.links = [AxisLink(axis) for axis in axes]
         self._cond = threading.Condition()
-        # sent at once; in lockstep (virtual time) never dropped, since the controller waits
-        # for the answer to every frame; in real time a frame that cannot go now is stale
+        # In lockstep (virtual time) never dropped, since the controller waits for the answer
+        # to every frame; in real time a frame that cannot go now is stale. Not express: the
+        # seven frames of a cycle travel in one batch (one write instead of seven, and no
+        # queue overflow; an express message takes a batch of its own).
         congestion = (zenoh.CongestionControl.BLOCK if lockstep
                       else zenoh.CongestionControl.DROP)
         self._setpoint = [session.declare_publisher(keys.drive_setpoint_key(robot_id, a),
-                                                    express=True, congestion_control=congestion)
+                                                    express=lockstep,
+                                                    congestion_control=congestion)
                           for a in axes]
         self._control = [session.declare_publisher(keys.drive_control_key(robot_id, a),
-                                                   express=True, congestion_control=congestion)
+                                                   express=lockstep,
+                                                   congestion_control=congestion)
                          for a in axes]
         self._control_seq = 0
+        # In real time the loop thread takes the actuals out of a channel (:meth:`poll`) once
+        # per wake-up: a Python callback per actual (1,750 a second) made Zenoh's threads
+        # contend for the GIL with the loop, which then sent its frames milliseconds late.
+        # In lockstep the answers are awaited, so a callback hands them over at once.
+        self._actuals: Any = None
+        if lockstep:
+            actual_sub = session.declare_subscriber(keys.drives_actual_wildcard(robot_id),
+                                                    self._on_actual)
+        else:
+            actual_sub = session.declare_subscriber(keys.drives_actual_wildcard(robot_id),
+                                                    zenoh.handlers.FifoChannel(ACTUAL_QUEUE))
+            self._actuals = actual_sub
         self._subscribers = [
-            session.declare_subscriber(keys.drives_actual_wildcard(robot_id), self._on_actual),
+            actual_sub,
             session.liveliness().declare_subscriber(keys.drives_alive_wildcard(robot_id),
                                                     self._on_alive, history=True),
         ]
@@ -83,22 +105,43 @@ class DriveLink:
         return self.index.get(axis)
 
     def _on_actual(self, sample: zenoh.Sample) -> None:
+        with self._cond:
+            if self._take_actual(sample, time.monotonic()):
+                self._cond.notify_all()
+
+    def _take_actual(self, sample: zenoh.Sample, now: float) -> bool:
+        """Store one actual (caller holds the lock); False if it was not a drive's."""
         i = self._axis_of(str(sample.key_expr))
         if i is None:
-            return
+            return False
         link = self.links[i]
         try:
             actual = codecs.decode_actual(sample.payload.to_bytes())
         except codecs.CodecError:
             link.decode_errors += 1
-            return
+            return False
+        link.actual = actual
+        link.received = now
+        if actual.reason == codecs.ActualReason.FRAME:
+            link.frame_seq = actual.seq
+        link.alive = True
+        return True
+
+    def poll(self) -> int:
+        """Take in the actuals that arrived since the last call (real time); returns how many.
+
+        In lockstep the callback has already taken them: nothing to do.
+        """
+        if self._actuals is None:
+            return 0
+        taken = 0
+        now = time.monotonic()
         with self._cond:
-            link.actual = actual
-            link.received = time.monotonic()
-            if actual.reason == codecs.ActualReason.FRAME:
-                link.frame_seq = actual.seq
-            link.alive = True
-            self._cond.notify_all()
+            while (sample := self._actuals.try_recv()) is not None:
+                taken += self._take_actual(sample, now)
+            if taken:
+                self._cond.notify_all()
+        return taken
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         i = self._axis_of(str(sample.key_expr))
@@ -154,10 +197,13 @@ class DriveLink:
     def wait_until(self, predicate: object, timeout: float) -> bool:
         """Wait until ``predicate(links)`` is true (re-checked on every actual)."""
         deadline = time.monotonic() + timeout
-        with self._cond:
-            while not predicate(self.links):  # type: ignore[operator]
+        step = 0.05 if self._actuals is None else POLL_PERIOD_S
+        while True:
+            self.poll()
+            with self._cond:
+                if predicate(self.links):  # type: ignore[operator]
+                    return True
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     return False
-                self._cond.wait(min(remaining, 0.05))
-            return True
+                self._cond.wait(min(remaining, step))

@@ -3,7 +3,7 @@
 :class:`InProcessDrives` takes the place of the controller's Zenoh drive link when the cell
 is simulated in one process (``recipe_rtf_inproc``, tests): it has the same duck-typed
 interface (``links``, ``index``, ``axes``, ``send_frame``, ``send_control``, ``wait_frame``,
-``wait_until``, ``close``) and answers every frame and control message at once, exactly as
+``wait_until``, ``poll``, ``close``) and answers every frame and control message at once, exactly as
 the drive processes do in ``--virtual-time`` (same :class:`~server.drives.drive.Drive`, same
 actuals, bit for bit), without Zenoh in between.
 """
@@ -138,6 +138,10 @@ class InProcessDrives:
     def wait_until(self, predicate: Callable[[list[LocalLink]], bool], timeout: float) -> bool:
         """``predicate(links)`` now (nothing changes while waiting in virtual time)."""
         return bool(predicate(self.links))
+
+    def poll(self) -> int:
+        """Nothing to take in: every answer is stored as it is made."""
+        return 0
 
     def kill(self, axis: str) -> None:
         """Simulate a killed drive process: it stops answering and its liveliness goes."""

@@ -39,7 +39,6 @@ import argparse
 import gc
 import logging
 import math
-import queue
 import signal
 import sys
 import threading
@@ -78,6 +77,8 @@ EXIT_USAGE = 2
 EXIT_ORPHANED = 3
 MAX_VIRTUAL_GAP = 20000
 """Most missing samples a virtual-time frame may skip over (10 s)."""
+INBOX_CAPACITY = 1024
+"""Frames or control messages a channel holds between two wake-ups of the loop."""
 
 log = logging.getLogger("agebot.drive")
 
@@ -143,7 +144,6 @@ class DriveProcess:
         self.axis = params.axis
         rid = args.robot_id
         self.drive = Drive(params, args.position / params.scale)
-        self.inbox: queue.SimpleQueue[tuple[str, bytes, int]] = queue.SimpleQueue()
         self.stop = threading.Event()
         self.seq = 0
         self.control_seq = 0
@@ -160,8 +160,13 @@ class DriveProcess:
                                 else zenoh.CongestionControl.DROP))
         self.lock = threading.Lock()
         self._started_stream = False
-        on_setpoint = self._vt_setpoint if args.virtual_time else (lambda s: self._push("s", s))
-        on_control = self._vt_control if args.virtual_time else (lambda s: self._push("c", s))
+        # Real time: the loop thread takes frames and control messages out of channels at
+        # each wake-up (no Python callback in Zenoh's threads to contend for the GIL).
+        # Virtual time: the callbacks answer at once (lockstep).
+        on_setpoint: Any = (self._vt_setpoint if args.virtual_time
+                            else zenoh.handlers.FifoChannel(INBOX_CAPACITY))
+        on_control: Any = (self._vt_control if args.virtual_time
+                           else zenoh.handlers.FifoChannel(INBOX_CAPACITY))
         self._subs: list[Any] = [
             session.declare_subscriber(keys.drive_setpoint_key(rid, self.axis), on_setpoint),
             session.declare_subscriber(keys.drive_control_key(rid, self.axis), on_control),
@@ -173,9 +178,6 @@ class DriveProcess:
         self.publish(ActualReason.PERIODIC)
 
     # -- callbacks (zenoh threads) -------------------------------------------------------------
-    def _push(self, kind: str, sample: zenoh.Sample) -> None:
-        self.inbox.put((kind, sample.payload.to_bytes(), time.monotonic_ns()))
-
     def _on_controller(self, sample: zenoh.Sample) -> None:
         if sample.kind == zenoh.SampleKind.PUT:
             self.controller_alive = True
@@ -313,18 +315,14 @@ class DriveProcess:
         clock = 0
         last_pub = 0
         next_wake = t0 + period_ns
+        setpoints, controls = self._subs[0], self._subs[1]
         while not self.stop.is_set():
-            while True:
+            while (message := controls.try_recv()) is not None:
+                self.apply_control(message.payload.to_bytes())
+                self.publish(ActualReason.CONTROL)
+            while (message := setpoints.try_recv()) is not None:
                 try:
-                    kind, payload, _t = self.inbox.get_nowait()
-                except queue.Empty:
-                    break
-                if kind == "c":
-                    self.apply_control(payload)
-                    self.publish(ActualReason.CONTROL)
-                    continue
-                try:
-                    frame = decode_setpoint(payload)
+                    frame = decode_setpoint(message.payload.to_bytes())
                 except CodecError as exc:
                     self.bad_frame(exc)
                     continue
