@@ -213,3 +213,16 @@ def test_jog_velocity_slows_before_a_joint_limit() -> None:
     q[2] = P.max_position[2]
     assert jog_velocity(q, np.zeros(7), want)[2] == 0.0
     assert jog_velocity(q, np.zeros(7), -want)[2] == -want[2]
+
+
+def test_a_plan_is_a_complete_frozen_trajectory() -> None:
+    from dataclasses import FrozenInstanceError, fields
+
+    q0, q1 = _joints([0.2] * 7), _joints([0.7] * 7)
+    traj = plan_ptp(q0, q1)
+    assert {f.name for f in fields(traj)} == set(vars(traj))
+    assert traj.duration == traj.trajectory.duration > 0.0
+    np.testing.assert_array_equal(traj.target_position, q1)
+    np.testing.assert_array_equal(traj.target_velocity, np.zeros(7))
+    with pytest.raises(FrozenInstanceError):
+        traj.duration = 1.0  # type: ignore[misc]

@@ -32,6 +32,7 @@ from agebot_core.params import DEFAULT_PARAMS, RobotParams
 _SYNC = {"time": Synchronization.Time, "phase": Synchronization.Phase,
          "none": Synchronization.No}
 _OTG = Ruckig(7)
+_WORKING, _FINISHED = Result.Working, Result.Finished
 _OTG_DT: dict[float, Ruckig] = {}
 
 
@@ -55,6 +56,18 @@ class PtpTrajectory:
     """Where it ends [m, rad] (for a velocity move: where it comes to its target velocity)."""
     target_velocity: np.ndarray
     """[m/s, rad/s] at the end."""
+
+    @classmethod
+    def _of(cls, trajectory: Trajectory, duration: float, target_position: np.ndarray,
+            target_velocity: np.ndarray) -> PtpTrajectory:
+        """The same as the constructor without its per-field ``object.__setattr__``."""
+        out = object.__new__(cls)
+        d = out.__dict__
+        d["trajectory"] = trajectory
+        d["duration"] = duration
+        d["target_position"] = target_position
+        d["target_velocity"] = target_velocity
+        return out
 
     def at_time(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(position, velocity, acceleration)`` at ``t`` [s], clamped to [0, duration]."""
@@ -210,15 +223,16 @@ def _plan(start: list[float], target: list[float], p: RobotParams,
         inp.duration_discretization = DurationDiscretization.Discrete
     traj = Trajectory(7)
     res = _otg(dt).calculate(inp, traj)
-    if res == Result.ErrorPositionalLimits:
-        raise PlanningError("the PTP from the current motion would leave the joint range on "
-                            "its way (start velocity too high to stop inside the limits)")
-    if res != Result.Working and res != Result.Finished:
+    if res is not _WORKING and res is not _FINISHED:
+        if res == Result.ErrorPositionalLimits:
+            raise PlanningError("the PTP from the current motion would leave the joint range "
+                                "on its way (start velocity too high to stop inside the limits)")
         if synchronization == "phase":
             return _plan(start, target, p, current_velocity, current_acceleration,
                          target_velocity, target_acceleration, speed, "time", max_velocity, dt)
         raise PlanningError(f"ruckig could not plan the PTP ({res.name})")
-    return PtpTrajectory(traj, traj.duration, np.array(target), np.array(tv))
+    return PtpTrajectory._of(traj, traj.duration, np.array(target),
+                             np.zeros(7) if target_velocity is None else np.array(tv))
 
 
 def _resolve(values: list[float], frame: str, p: RobotParams, pcs: Frame | None,
