@@ -103,10 +103,6 @@ def _vec(name: str, value: np.ndarray | list[float] | None) -> list[float]:
     return vals
 
 
-def _state(name: str, value: np.ndarray | list[float] | None) -> np.ndarray:
-    return np.array(_vec(name, value))
-
-
 def _limits(p: RobotParams) -> tuple:
     """``(p, vmax, amax, jmax, pmin, pmax, ranges)`` of ``p`` as lists, made once per params.
 
@@ -303,24 +299,27 @@ def plan_velocity(current_position: np.ndarray, current_velocity: np.ndarray | N
     all axes reach their target together (a stop that stays close to the path). The position
     is not limited: the caller keeps the jog target inside the range (see :func:`jog_velocity`).
     """
+    _, vmax, amax, jmax, _, _, _ = _limits(p)
     inp = InputParameter(7)
     inp.control_interface = ControlInterface.Velocity
-    inp.current_position = _state("current_position", current_position)
-    inp.current_velocity = _state("current_velocity", current_velocity)
-    inp.current_acceleration = _state("current_acceleration", current_acceleration)
-    tv = _state("target_velocity", target_velocity)
+    inp.current_position = _vec("current_position", current_position)
+    inp.current_velocity = _vec("current_velocity", current_velocity)
+    inp.current_acceleration = _vec("current_acceleration", current_acceleration)
+    tv = _vec("target_velocity", target_velocity)
     inp.target_velocity = tv
-    inp.target_acceleration = np.zeros(7)
-    inp.max_velocity = p.max_velocity
-    inp.max_acceleration = p.max_acceleration if max_acceleration is None else max_acceleration
-    inp.max_jerk = p.max_jerk if max_jerk is None else max_jerk
+    inp.max_velocity = vmax
+    inp.max_acceleration = (amax if max_acceleration is None
+                            else np.asarray(max_acceleration, dtype=float).reshape(-1).tolist())
+    inp.max_jerk = (jmax if max_jerk is None
+                    else np.asarray(max_jerk, dtype=float).reshape(-1).tolist())
     inp.synchronization = _SYNC[synchronization]
     traj = Trajectory(7)
     res = _OTG.calculate(inp, traj)
-    if res not in (Result.Working, Result.Finished):
+    if res is not _WORKING and res is not _FINISHED:
         raise PlanningError(f"ruckig could not plan the velocity move ({res.name})")
-    end, _, _ = traj.at_time(traj.duration)
-    return PtpTrajectory(traj, float(traj.duration), np.array(end), tv)
+    duration = traj.duration
+    end, _, _ = traj.at_time(duration)
+    return PtpTrajectory._of(traj, duration, np.array(end), np.array(tv))
 
 
 def jog_velocity(position: np.ndarray, velocity: np.ndarray, wanted: np.ndarray,
