@@ -1,7 +1,9 @@
 """Planning benchmarks: ptp_plan, cp_duration, cp_path_error, limit_violations, cycle_time.
 
 - ``ptp_plan``: µs per 7-DoF PTP plan with an MCS target (IK, checks, ruckig); peer: the raw
-  ruckig call (fresh input and trajectory objects, the same joint start and target).
+  ruckig call (fresh input and trajectory objects, the same joint start and target, numpy
+  inputs, no position limits). Extra: ``peer_lists_value``, the same call fed Python lists and
+  the position limits (the cheapest raw call for what the planner does), and its ratio.
 - ``cp_duration``: total duration [s] of the reference CP paths at 100 % with our jerk-limited
   feed; peer: TOPP-RA (time-optimal, no jerk limit) on the same joint path with the same
   velocity and acceleration limits (axes, TCP speed and tangential acceleration, TCP normal
@@ -202,14 +204,32 @@ def _ptp_bench() -> dict:
         otg.calculate(inp, traj)
         return traj
 
-    ours_us, raw_us = [], []
-    for _ in range(5):  # interleaved, so both see the same machine load
+    # the same call fed Python lists (ruckig converts them much faster than numpy arrays) and
+    # with the position limits our planner must pass: the cheapest raw call for our inputs
+    q0_l, goals_l = q0.tolist(), [g.tolist() for g in goals]
+    lims = [a.tolist() for a in (vmax, amax, jmax, P.min_position, P.max_position)]
+
+    def raw_lists() -> object:
+        inp = InputParameter(7)
+        inp.current_position = q0_l
+        inp.target_position = goals_l[next(it) % len(goals_l)]
+        inp.max_velocity, inp.max_acceleration, inp.max_jerk = lims[0], lims[1], lims[2]
+        inp.min_position, inp.max_position = lims[3], lims[4]
+        traj = Trajectory(7)
+        otg.calculate(inp, traj)
+        return traj
+
+    ours_us, raw_us, lists_us = [], [], []
+    for _ in range(5):  # interleaved, so all see the same machine load
         ours_us.append(_per_call_us(ours, 500, 1))
         raw_us.append(_per_call_us(raw, 500, 1))
+        lists_us.append(_per_call_us(raw_lists, 500, 1))
     v, pv = float(np.median(ours_us)), float(np.median(raw_us))
+    lv = float(np.median(lists_us))
     return {"name": "ptp_plan", "value": round(v, 2), "unit": "us", "peer": "ruckig raw call",
             "peer_value": round(pv, 2), "ratio": round(v / pv, 3), "target": "ratio <= 2",
-            "targets": len(targets)}
+            "targets": len(targets), "peer_lists_value": round(lv, 2),
+            "ratio_lists": round(v / lv, 3)}
 
 
 def _reachable(x: np.ndarray) -> bool:
