@@ -25,10 +25,14 @@ with robot:
         robot.reset()
     if robot.state()["state"] == "disabled":
         robot.enable()
-    robot.run_recipe(report["name"])
-    while robot.state()["state"] == "moving":
-        program = robot.state()["program"]
+    run = robot.run_recipe(report["name"])["run"]
+    while True:
+        latest = next(r for r in robot.recipe_runs() if r["id"] == run)
+        if latest["outcome"] != "running":
+            break
+        program = robot.state().get("program") or {}
         print(f"  step {program.get('step')}/{program.get('steps')} {program.get('chamber')} "
-              f"{100 * program.get('progress', 0):.0f} %")
+              f"{100 * (program.get('progress') or 0):.0f} %")
         time.sleep(1.0)
-    print("last run:", robot.recipe_runs()[0])
+    print(f"run {run}: {latest['outcome']}, cycle time {latest.get('cycle_time_s')} s")
+    sys.exit(0 if latest["outcome"] == "completed" else 1)

@@ -116,7 +116,9 @@ class ControllerProcess:
             state = self.controller.latest_state()
             if state:
                 state["control"] = {"holder": self.api.lease.holder()}
-                self._state_pub.put(json.dumps(state, allow_nan=False, default=float))
+                text = json.dumps(state, allow_nan=False, default=float)
+                self._state_pub.put(text)
+                self.api.set_state_json(text)
         return 0
 
     def close(self) -> None:

@@ -19,10 +19,10 @@ def cell(tmp_path_factory: pytest.TempPathFactory):
         c.stop()
 
 
-def run_example(cell: Cell, name: str) -> str:
+def run_example(cell: Cell, name: str, timeout: float = 120.0) -> str:
     out = subprocess.run([sys.executable, str(ROOT / "examples" / name), "--connect",
                           cell.endpoint, "--robot-id", cell.robot_id], cwd=ROOT,
-                         capture_output=True, text=True, timeout=120)
+                         capture_output=True, text=True, timeout=timeout)
     assert out.returncode == 0, out.stdout + out.stderr
     return out.stdout
 
@@ -44,3 +44,11 @@ def test_teach_points(cell: Cell) -> None:
     assert "taught example_start ACS" in out
     assert "in PCS washing" in out
     assert "example_along" in out.splitlines()[-1]
+
+
+def test_run_recipe(cell: Cell) -> None:
+    out = run_example(cell, "run_recipe.py", timeout=600.0)
+    assert "check passed" in out
+    assert any(line.strip().startswith("step ") and line.endswith(" %")
+               for line in out.splitlines())  # progress was followed while it ran
+    assert out.splitlines()[-1].startswith("run ") and ": completed," in out.splitlines()[-1]
