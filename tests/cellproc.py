@@ -92,11 +92,17 @@ class Cell:
 
     def drive_pid(self, axis: str) -> int:
         """Pid of this cell's drive process of ``axis``."""
-        pattern = f"server.cli drive .*{self.endpoint}.* --axis {axis} "
+        return self._pid(f"server.cli drive .*{self.endpoint}.* --axis {axis} ")
+
+    def controller_pid(self) -> int:
+        """Pid of this cell's controller process."""
+        return self._pid(f"server.cli controller .*{self.endpoint}")
+
+    def _pid(self, pattern: str) -> int:
         out = subprocess.run(["pgrep", "-f", pattern], capture_output=True,
                              text=True).stdout.split()
         if not out:
-            raise LookupError(f"no drive process for {axis} on {self.endpoint}")
+            raise LookupError(f"no process matches {pattern!r}")
         return int(out[0])
 
     def log(self) -> str:

@@ -69,7 +69,7 @@ class ApiService:
         self._register()
         self._prefix = keys.api_key(robot_id, "state").rsplit("/", 1)[0] + "/"
         self._pool = ThreadPoolExecutor(max_workers=16, thread_name_prefix="agebot-api")
-        self._state_json: str | None = None
+        self._state_json: tuple[int, str] = (-1, "")
         self._queryable = session.declare_queryable(keys.api_wildcard(robot_id), self._on_query)
         self._watchdog = threading.Thread(target=self._watch_lease, daemon=True,
                                           name="agebot-lease")
@@ -115,9 +115,11 @@ class ApiService:
         key = str(query.key_expr)
         verb = key[len(self._prefix):] if key.startswith(self._prefix) else key
         raw = query.payload.to_bytes() if query.payload is not None else b""
-        state_json = self._state_json
-        if verb == "state" and state_json is not None and self._valid(raw):
-            # the last state publication, as it was sent: no thread hop, no serialization
+        seq, state_json = self._state_json
+        if verb == "state" and seq == getattr(self.ctl, "snapshot_seq", None) \
+                and self._valid(raw):
+            # the last state publication, as it was sent, while no newer snapshot exists (a
+            # command's reply comes after one): no thread hop, no serialization
             try:
                 query.reply(query.key_expr, '{"ok": true, "state": ' + state_json + "}")
             finally:
@@ -133,10 +135,11 @@ class ApiService:
             return False
         return True
 
-    def set_state_json(self, text: str) -> None:
-        """The JSON of the state just published (``control`` included): ``api/state`` answers
-        with it until the next one (the same age as :meth:`Controller.latest_state`)."""
-        self._state_json = text
+    def set_state_json(self, text: str, seq: int) -> None:
+        """The JSON of the state just published (``control`` included) and the controller's
+        ``snapshot_seq`` it was made from: ``api/state`` answers with it while that snapshot
+        is the latest."""
+        self._state_json = (seq, text)
 
     def _answer(self, query: zenoh.Query, verb: str, raw: bytes) -> None:
         reply = self.dispatch(verb, raw)

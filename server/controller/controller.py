@@ -25,6 +25,7 @@ import queue
 import threading
 import time
 import traceback
+from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass, field
@@ -65,6 +66,13 @@ LEAD_SAMPLES = 24
 frame period plus 8 ms of slack for late wake-ups, on top of the drives' jitter buffer)."""
 ACTUAL_TIMEOUT_S = 0.2
 """Real time: a drive whose actuals stop for this long is lost [s]."""
+OVERLOAD_WINDOW_S = 1.0
+"""Real time: window over which the drives' missed setpoint samples are counted [s]."""
+OVERLOAD_MISSED = 100
+"""Real time, while the robot moves: a drive that misses more setpoint samples than this
+(50 ms) within :data:`OVERLOAD_WINDOW_S` means the controller does not keep its 2 kHz cycle:
+alarm ``controller_overload`` and error stop. The drives bridge a missing sample by holding
+the last one, which a moving axis cannot do for long without leaving its path."""
 VIRTUAL_TIMEOUT_S = 2.0
 """Virtual time: a drive that does not answer a frame within this wall time is lost [s]."""
 ENABLE_TIMEOUT_S = 3.0
@@ -150,6 +158,8 @@ class Controller:
         self.override = 1.0
         self.manual = False
         self.alarms: list[Alarm] = []
+        self._underruns: deque[tuple[float, list[int]]] = deque()
+        """(time, each drive's missed-sample count) while moving, over the overload window."""
         self.motion: Motion | None = None
         self.motions: dict[str, Motion] = {}
         self._motion_counter = 0
@@ -180,6 +190,8 @@ class Controller:
         self._wake_lateness: list[float] = []
         self._initialised = False
         self._snapshot_wall = 0.0
+        self.snapshot_seq = 0
+        """Counts the snapshots taken (a command's reply comes after a fresh one)."""
         self._observer_seeded = False
         self._stream_start = 0.0
         self._segment = -1
@@ -236,6 +248,11 @@ class Controller:
         with self._snapshot_lock:
             return dict(self._snapshot)
 
+    def latest_state_seq(self) -> tuple[int, dict[str, Any]]:
+        """``(snapshot_seq, latest_state())``, taken together."""
+        with self._snapshot_lock:
+            return self.snapshot_seq, dict(self._snapshot)
+
     def current_joints(self) -> np.ndarray:
         """The commanded joints [m, rad] (thread-safe copy)."""
         return self.cmd.copy()
@@ -247,6 +264,7 @@ class Controller:
             payload = self.state_payload()
             with self._snapshot_lock:
                 self._snapshot = payload
+                self.snapshot_seq += 1
 
     # -- events and alarms ------------------------------------------------------------------
     @property
@@ -472,6 +490,29 @@ class Controller:
         if stale:
             self._drive_lost(stale, f"no actual for more than {ACTUAL_TIMEOUT_S * 1e3:.0f} ms")
         self._supervise_actuals()
+        self._check_overload(now)
+
+    def _check_overload(self, now: float) -> None:
+        """Error stop when a drive missed too many setpoint samples while the robot moved."""
+        history = self._underruns
+        if self.state not in (CellState.MOVING, CellState.STOPPING):
+            history.clear()  # a standing axis loses nothing by a missed sample
+            return
+        counts = [lk.actual.underruns if lk.actual else 0 for lk in self.link.links]
+        history.append((now, counts))
+        while now - history[0][0] > OVERLOAD_WINDOW_S:
+            history.popleft()
+        for lk, count, first in zip(self.link.links, counts, history[0][1], strict=True):
+            missed = count - first
+            if missed > OVERLOAD_MISSED:
+                self.raise_alarm(
+                    "controller_overload",
+                    f"controller overload: drive {lk.axis} missed {missed} setpoint samples "
+                    f"({missed * DT * 1e3:.0f} ms) in the last {OVERLOAD_WINDOW_S:.0f} s while "
+                    f"the robot moved (limit {OVERLOAD_MISSED}): the 2 kHz cycle was not kept",
+                    lk.axis)
+                self._error_stop()
+                return
 
     def _supervise_actuals(self) -> None:
         links = self.link.links

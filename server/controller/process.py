@@ -113,12 +113,12 @@ class ControllerProcess:
         sys.setswitchinterval(0.001)  # a planning API thread yields the GIL to the loop often
         self.controller.start()
         while not self.stop_event.wait(STATE_PERIOD_S):
-            state = self.controller.latest_state()
+            seq, state = self.controller.latest_state_seq()
             if state:
                 state["control"] = {"holder": self.api.lease.holder()}
                 text = json.dumps(state, allow_nan=False, default=float)
                 self._state_pub.put(text)
-                self.api.set_state_json(text)
+                self.api.set_state_json(text, seq)
         return 0
 
     def close(self) -> None:
