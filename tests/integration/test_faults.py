@@ -125,16 +125,21 @@ def test_drive_fault_while_moving_stops_the_cell_and_reset_recovers(
     _reset_to_standby(robot)
 
 
+def _stall_controller(cell: Cell, seconds: float) -> None:
+    """Stop the controller process (SIGSTOP) for ``seconds``, then let it go on."""
+    pid = cell.controller_pid()
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        time.sleep(seconds)
+    finally:
+        os.kill(pid, signal.SIGCONT)
+
+
 def test_a_stalled_controller_while_moving_is_an_overload_error_stop(cell: Cell,
                                                                      robot: Agebot) -> None:
     """100 ms without setpoints (under the drives' 200 ms watchdog): controller_overload."""
     _start_move(robot)
-    pid = cell.controller_pid()
-    os.kill(pid, signal.SIGSTOP)
-    try:
-        time.sleep(0.1)
-    finally:
-        os.kill(pid, signal.SIGCONT)
+    _stall_controller(cell, 0.1)
     assert wait_for(lambda: robot.state()["state"] == "error_stop", 2.0), robot.state()
     alarms = robot.state()["alarms"]
     overload = [a for a in alarms if a["code"] == "controller_overload"]
@@ -147,12 +152,7 @@ def test_a_stalled_controller_while_moving_is_an_overload_error_stop(cell: Cell,
 def test_a_stalled_controller_at_rest_is_no_alarm(cell: Cell, robot: Agebot) -> None:
     """Standing axes lose nothing by missed samples: the cell stays in standby."""
     assert robot.state()["state"] == "standby"
-    pid = cell.controller_pid()
-    os.kill(pid, signal.SIGSTOP)
-    try:
-        time.sleep(0.1)
-    finally:
-        os.kill(pid, signal.SIGCONT)
+    _stall_controller(cell, 0.1)
     time.sleep(0.5)
     state = robot.state()
     assert state["state"] == "standby" and not state["alarms"], state
