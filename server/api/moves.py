@@ -19,7 +19,7 @@ from agebot_core.kinematics import forward_kinematics
 from agebot_core.params import AXIS_NAMES, X_NAMES, RobotParams
 from agebot_core.planning.program import Circ, Lin, MotionProgram, Nurbs, Ptp
 from agebot_core.units import joints_from_display, x_from_display
-from server.api.validate import ApiError, frame_and_names, number, text, vector
+from server.api.validate import ApiError, frame_and_names, number, show, text, vector
 
 MOVE_TYPES = ("ptp", "lin", "circ", "nurbs")
 PcsResolver = Callable[[str | None], Frame | None]
@@ -100,22 +100,26 @@ def build_program(payload: dict[str, Any], p: RobotParams, current: np.ndarray, 
     else:
         pts = payload.get("control_points")
         if not isinstance(pts, list) or len(pts) < 2:
-            raise ApiError(f"control_points = {pts!r} must be a list of at least 2 [x, y, z] "
+            raise ApiError(f"control_points = {show(pts)} must be a list of at least 2 [x, y, z] "
                            "points in mm")
         cps: tuple[tuple[float, float, float], ...] = tuple(
             _point3(vector({f"control_points[{i}]": c}, f"control_points[{i}]", 3))
             for i, c in enumerate(pts))
-        weights = payload.get("weights")
-        knots = payload.get("knots")
-        seg = Nurbs(cps, weights=None if weights is None else tuple(
-                        vector({"w": weights}, "w", len(weights) if isinstance(weights, list)
-                               else -1)),
-                    knots=None if knots is None else tuple(
-                        vector({"k": knots}, "k", len(knots) if isinstance(knots, list)
-                               else -1)),
+        weights, knots = _numbers(payload, "weights"), _numbers(payload, "knots")
+        seg = Nurbs(cps, weights=weights, knots=knots,
                     degree=int(number(payload, "degree", default=3, low=1, high=7)),
                     frame=frame, pcs=pcs, speed=speed, blend=blend)
     return MotionProgram((seg,)), move_type
+
+
+def _numbers(payload: dict[str, Any], field: str) -> tuple[float, ...] | None:
+    """An optional list of finite numbers of any length (NURBS ``weights``, ``knots``)."""
+    value = payload.get(field)
+    if value is None:
+        return None
+    if not isinstance(value, list):
+        raise ApiError(f"{field} = {show(value)} must be a list of numbers")
+    return tuple(vector(payload, field, len(value)))
 
 
 def _point3(values: list[float]) -> tuple[float, float, float]:

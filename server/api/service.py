@@ -9,6 +9,7 @@ anyone; reads are open to every client.
 from __future__ import annotations
 
 import json
+import re
 import threading
 import time
 from collections.abc import Callable
@@ -34,12 +35,13 @@ from server.api.validate import (
     number,
     optional_text,
     parse_payload,
+    show,
     text,
     vector,
 )
 from server.bus import codecs, keys
 from server.controller.controller import Controller, ControllerError
-from server.store import Store, StoreError
+from server.store import NAME_PATTERN, Store, StoreError
 
 Handler = Callable[[dict[str, Any]], dict[str, Any]]
 FAULTS = {"overcurrent": codecs.Injection.OVERCURRENT,
@@ -266,6 +268,9 @@ class ApiService:
         return dict(result)
 
     def v_move(self, payload: dict[str, Any]) -> dict[str, Any]:
+        if "relative" in payload:  # internal to jog steps (moves.jog_step_request)
+            raise ApiError("relative is not a field of move: for a relative move use jog with "
+                           "step")
         return self._run_move(payload, payload["_holder"])
 
     def _run_move(self, payload: dict[str, Any], holder: str) -> dict[str, Any]:
@@ -358,6 +363,9 @@ class ApiService:
     def v_points_rename(self, payload: dict[str, Any]) -> dict[str, Any]:
         name = text(payload, "name", max_length=64)
         new = text(payload, "new_name", max_length=64)
+        for field, value in (("name", name), ("new_name", new)):
+            if re.fullmatch(NAME_PATTERN, value) is None:  # the store would say "old", "new"
+                raise ApiError(f"{field} = {show(value)} must match {NAME_PATTERN}")
         who = str(payload.get("client", ""))[:64]
         with self.store.transaction():
             point = self.store.rename_point(name, new, who=who)
@@ -375,9 +383,12 @@ class ApiService:
 
     # -- kinematics -------------------------------------------------------------------------
     def v_forward(self, payload: dict[str, Any]) -> dict[str, Any]:
-        joints = joints_from_display(vector(payload, "joints", 7, AXIS_NAMES))
-        return {"X": x_to_display(forward_kinematics(joints, self.p)).tolist(),
-                "units": "mm, deg"}
+        values = vector(payload, "joints", 7, AXIS_NAMES)
+        try:
+            x = forward_kinematics(joints_from_display(values), self.p)
+        except AgebotError as exc:  # the core names its own variables (lengths of l1..l3)
+            raise ApiError(f"joints = {show(values)}: {exc}") from exc
+        return {"X": x_to_display(x).tolist(), "units": "mm, deg"}
 
     def v_inverse(self, payload: dict[str, Any]) -> dict[str, Any]:
         x = x_from_display(vector(payload, "X", 7, X_NAMES))

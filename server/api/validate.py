@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import reprlib
 from collections.abc import Sequence
 from typing import Any
 
@@ -11,6 +12,14 @@ from agebot_core.params import AXIS_NAMES, X_NAMES
 
 FRAMES = ("ACS", "MCS", "PCS")
 MAX_PAYLOAD_BYTES = 256 * 1024
+_SHORT = reprlib.Repr()
+_SHORT.maxlevel, _SHORT.maxdict, _SHORT.maxlist, _SHORT.maxtuple = 3, 4, 8, 8
+_SHORT.maxstring, _SHORT.maxlong, _SHORT.maxother = 60, 40, 60
+
+
+def show(value: Any) -> str:
+    """``repr`` of a value for a message, shortened: a refusal never echoes a huge field."""
+    return _SHORT.repr(value)
 
 
 class ApiError(ValueError):
@@ -53,7 +62,7 @@ def number(payload: dict[str, Any], field: str, *, default: float | None = None,
     if value is None:
         raise ApiError(f"{field} is missing: expected a number{' in ' + unit if unit else ''}")
     if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ApiError(f"{field} = {value!r} must be a number")
+        raise ApiError(f"{field} = {show(value)} must be a number")
     value = float(value)
     if not math.isfinite(value):
         raise ApiError(f"{field} = {value} must be finite")
@@ -80,11 +89,11 @@ def text(payload: dict[str, Any], field: str, *, default: str | None = None,
         raise ApiError(f"{field} is missing: expected "
                        + (f"one of {', '.join(choices)}" if choices else "a string"))
     if not isinstance(value, str):
-        raise ApiError(f"{field} = {value!r} must be a string")
+        raise ApiError(f"{field} = {show(value)} must be a string")
     if len(value) > max_length:
         raise ApiError(f"{field} is {len(value)} characters long, over {max_length}")
     if choices is not None and value not in choices:
-        raise ApiError(f"{field} = {value!r} is not one of {', '.join(choices)}")
+        raise ApiError(f"{field} = {show(value)} is not one of {', '.join(choices)}")
     return value
 
 
@@ -97,7 +106,7 @@ def flag(payload: dict[str, Any], field: str, default: bool = False) -> bool:
     """A boolean."""
     value = payload.get(field, default)
     if not isinstance(value, bool):
-        raise ApiError(f"{field} = {value!r} must be true or false")
+        raise ApiError(f"{field} = {show(value)} must be true or false")
     return value
 
 
@@ -106,7 +115,7 @@ def vector(payload: dict[str, Any], field: str, length: int, names: Sequence[str
     """A list of ``length`` finite numbers."""
     value = payload.get(field)
     if not isinstance(value, list):
-        raise ApiError(f"{field} = {value!r} must be a list of {length} numbers"
+        raise ApiError(f"{field} = {show(value)} must be a list of {length} numbers"
                        + (f" ({' '.join(names)})" if names else ""))
     if len(value) != length:
         raise ApiError(f"{field} has {len(value)} values, expected {length}"
@@ -115,7 +124,7 @@ def vector(payload: dict[str, Any], field: str, length: int, names: Sequence[str
     for i, v in enumerate(value):
         label = f"{field}[{i}]" + (f" ({names[i]})" if names else "")
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-            raise ApiError(f"{label} = {v!r} must be a finite number")
+            raise ApiError(f"{label} = {show(v)} must be a finite number")
         out.append(float(v))
     return out
 
@@ -133,5 +142,6 @@ def axis_index(frame: str, axis: Any) -> int:
     """Index of ``axis`` among the coordinates of ``frame``."""
     names = AXIS_NAMES if frame == "ACS" else X_NAMES
     if not isinstance(axis, str) or axis not in names:
-        raise ApiError(f"axis = {axis!r} is not a {frame} coordinate (one of {' '.join(names)})")
+        raise ApiError(f"axis = {show(axis)} is not a {frame} coordinate "
+                       f"(one of {' '.join(names)})")
     return names.index(axis)

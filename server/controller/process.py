@@ -22,6 +22,7 @@ import zenoh
 
 from agebot_core.units import joints_to_display
 from server.api.service import ApiService
+from server.api.validate import ApiError
 from server.bus import keys
 from server.bus.config import load_cell_config, load_robot_config
 from server.bus.realtime import make_realtime, quiet_gc
@@ -102,10 +103,10 @@ class ControllerProcess:
                                       payload=json.dumps(request), timeout=5.0):
             if reply.ok is not None:
                 answer = json.loads(reply.ok.payload.to_bytes())
-                if not answer.get("ok"):
-                    raise ValueError(answer.get("error", "restart refused"))
+                if not answer.get("ok"):  # a refusal ("drive d1 is running"), not a bug
+                    raise ApiError(str(answer.get("error", "restart refused")))
                 return dict(answer)
-        raise ValueError("drives/restart: no supervisor answered (cell not started by serve)")
+        raise ApiError("drives/restart: no supervisor answered (cell not started by serve)")
 
     def run(self) -> int:
         """Run until SIGTERM/SIGINT."""
