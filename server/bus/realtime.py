@@ -32,6 +32,8 @@ from __future__ import annotations
 import contextlib
 import gc
 import os
+import threading
+import time
 
 
 def make_realtime(priority: int = 10, mode: str = "nice") -> str:
@@ -106,8 +108,21 @@ def make_background(niceness: int = 0, own_session: bool = False) -> None:
 
 
 def background_worker() -> None:
-    """Initializer of the cell's worker processes: a session of its own at normal nice."""
+    """Initializer of the cell's worker processes: a session of its own at normal nice.
+
+    Outside the cell's process group, a worker is not killed with it (kill -9 of the group):
+    in the middle of a check it would compute on for minutes, so it exits once re-parented.
+    """
     make_background(0, own_session=True)
+    parent = os.getppid()
+
+    def watch() -> None:
+        while True:
+            time.sleep(0.2)
+            if os.getppid() != parent:
+                os._exit(0)
+
+    threading.Thread(target=watch, daemon=True, name="agebot-worker-parent").start()
 
 
 def quiet_gc() -> None:
