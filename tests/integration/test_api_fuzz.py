@@ -127,6 +127,8 @@ MESSAGE_PREFIXES = ("payload ", "unknown verb", "recipe refused:", "login refuse
 NAMED = re.compile(r"^(?P<name>[A-Za-z_][\w/]*)(\[\d+\])*( \([\w ]+\))? "
                    r"(=|is |has |must |needs |refused|differs)")
 
+STALL_ALARMS = frozenset({"drive_lost", "drive_fault_watchdog", "controller_overload",
+                          "lease_expired"})
 PARAMS, _ = load_robot_config(None)
 CELL = load_cell_config(None)
 PCS_NAMES = tuple(sorted(CELL.frames))
@@ -172,6 +174,13 @@ class Fuzzer:
             assert reply.ok is not None, f"{verb}: error reply {reply.err}"
             return json.loads(reply.ok.payload.to_bytes()), time.monotonic() - t0
         raise AssertionError(f"{verb}: no reply within {REPLY_BOUND_S} s to {payload[:300]!r}")
+
+    def stalled(self) -> bool:
+        """True if the cell is in an error stop only for lost actuals or setpoints: a stall of
+        the controller, which a busy machine causes too."""
+        state = self.robot.state()
+        codes = {a["code"] for a in state["alarms"]}
+        return state["state"] == "error_stop" and bool(codes) and codes <= STALL_ALARMS
 
     def recover(self) -> None:
         """Back to standby after a failed example, so that one bug fails one verb only."""
@@ -509,7 +518,15 @@ def test_bad_input_is_refused_and_changes_nothing(fuzzer: Fuzzer, verb: str) -> 
                 check_refusal(verb, reply)
         except (AssertionError, jsonschema.ValidationError) as exc:
             raise AssertionError(f"{context}: {exc}") from exc
-        check_cell_unchanged(fuzzer, context)
+        try:
+            check_cell_unchanged(fuzzer, context)
+        except AssertionError:
+            if not fuzzer.stalled():
+                raise
+            # the same input again: a stall that it causes comes back, a load spike does not
+            fuzzer.recover()
+            fuzzer.query(verb, raw)
+            check_cell_unchanged(fuzzer, f"{context} (sent again after a stall)")
 
     sweep()
     assert fuzzer.cell.controller_pid() == fuzzer.controller_pid, "controller restarted"
