@@ -133,18 +133,24 @@ def cp_segments(draw: st.DrawFn) -> tuple[object, object]:
     chain = np.array([X0[:3], *pts])
     legs = np.diff(chain, axis=0)
     assume(np.linalg.norm(legs, axis=1).min() > 0.02)
-    # a control polygon that doubles back gives a near-cusp, a known defect (see
-    # test_a_near_cusp_nurbs_keeps_the_axis_limits): outside this property for now
-    assume(np.all(np.einsum("ij,ij->i", legs[1:], legs[:-1]) > 0.0))
+    # a control polygon may double back: its near-cusps are refused (_load_or_skip)
     geo = nurbs_path(X0, np.array(pts), degree=3, end_orientation=end[3:])
     return Nurbs(tuple(pts), orientation=tuple(end[3:]), speed=speed), geo
 
 
 def _load_or_skip(ip: Interpolator, program: list) -> None:
+    """Load, or drop the example when the planner refuses it for a legitimate reason.
+
+    Random geometry may leave the workspace, and a NURBS whose control polygon doubles back
+    may turn tighter than MIN_TURN_RADIUS (refused before any motion, by design).
+    """
     try:
         ip.load(program)
-    except PlanningError as exc:  # random geometry may leave the workspace: not this test
-        assert any(w in str(exc) for w in ("unreachable", "outside", "singular", "jump"))
+    except PlanningError as exc:
+        text = str(exc)
+        assert (any(w in text for w in ("unreachable", "outside", "singular", "jump"))
+                or re.search(r"the TCP path turns with a radius of .* below the smallest turn "
+                             r"radius the feed can follow", text)), text
         assume(False)
 
 
@@ -368,15 +374,59 @@ def test_a_stalling_feed_is_reported_not_run_forever(monkeypatch: pytest.MonkeyP
         sample_program([Lin(tuple(end), speed=0.5)], inverse_kinematics(X0))
 
 
-@pytest.mark.xfail(strict=True, reason="known planner defect (found by the CP property test in "
-                   "session 2): a NURBS whose control polygon doubles back has a near-cusp where "
-                   "the feed envelope is far too optimistic (axis acceleration 60x, jerk 34x the "
-                   "limit); the planner should slow down enough there or refuse the path")
-def test_a_near_cusp_nurbs_keeps_the_axis_limits() -> None:
-    pts = ((-1.0527920833589404, 0.85, 2.5), (-1.2, 0.85, 2.5), (-1.0527920833589404, 0.85, 2.5),
-           (-1.2, 0.85, 2.5), (-1.2, 0.6922202504622765, 2.5))
+NEAR_CUSP = ((-1.0527920833589404, 0.85, 2.5), (-1.2, 0.85, 2.5), (-1.0527920833589404, 0.85, 2.5),
+             (-1.2, 0.85, 2.5), (-1.2, 0.6922202504622765, 2.5))
+"""Control points (found by the CP property test) whose polygon doubles back: near-cusps."""
+
+
+def test_a_near_cusp_nurbs_is_refused_before_any_motion() -> None:
+    from agebot_core.planning.feedrate import MIN_TURN_RADIUS
+
     ip = _start()
-    ip.load([Nurbs(pts, orientation=(math.pi / 2, 0.0, 0.0, 0.0), speed=0.5)])
+    q_before = ip.q.copy()
+    with pytest.raises(PlanningError) as info:
+        ip.load([Nurbs(NEAR_CUSP, orientation=(math.pi / 2, 0.0, 0.0, 0.0), speed=0.5)])
+    m = re.fullmatch(r"segment 0 \(NURBS\) at (\d+\.\d) mm along the path: the TCP path turns "
+                     r"with a radius of less than 0\.001 mm, below the smallest turn radius the "
+                     r"feed can follow, (\d\.\d{3}) mm: move the control points apart \(a "
+                     r"control polygon that doubles back makes a near-cusp\), use a larger blend "
+                     r"zone or an exact stop \(blend 0\) there", str(info.value))
+    assert m, str(info.value)
+    assert 0.0 < float(m[1]) < 352.0  # inside the path (352 mm long)
+    assert float(m[2]) == MIN_TURN_RADIUS * 1e3
+    assert not ip.busy and ip.status == InterpStatus.IDLE
+    ip.step()
+    assert np.array_equal(ip.q, q_before)
+
+
+@pytest.mark.parametrize("zone", [0.05e-3, 0.4e-3])
+def test_a_tiny_blend_zone_at_a_corner_is_refused_naming_the_blend(zone: float) -> None:
+    a = X0 + np.array([0.0, 0.0, 0.1, 0, 0, 0, 0])
+    b = a + np.array([0.1, 0.0, 0.0, 0, 0, 0, 0])
+    ip = _start()
+    with pytest.raises(PlanningError) as info:
+        ip.load([Lin(tuple(a), speed=0.8, blend=zone), Lin(tuple(b), speed=0.8)])
+    m = re.fullmatch(r"segment [01] \(LIN\) at (\d+\.\d) mm along the path: the TCP path "
+                     r"turns with a radius of (\d\.\d{3}) mm, below the smallest turn radius "
+                     r"the feed can follow, 1\.000 mm: the blend of segment 0 \(LIN\) into "
+                     r"segment 1 \(LIN\) \(zone "
+                     rf"{zone * 1e3:.3f} mm\) is too tight: use a larger blend zone or an exact "
+                     r"stop \(blend 0\) there", str(info.value))
+    assert m, str(info.value)
+    assert abs(float(m[1]) - 100.0) <= zone * 1e3  # at the corner
+    # a right-angle blend's tightest radius is about 0.77 of its zone
+    assert 0.6 * zone <= float(m[2]) * 1e-3 <= 0.9 * zone
+    assert not ip.busy
+
+
+def test_a_small_blend_zone_above_the_radius_limit_keeps_the_axis_limits() -> None:
+    a = X0 + np.array([0.0, 0.0, 0.1, 0, 0, 0, 0])
+    b = a + np.array([0.1, 0.0, 0.0, 0, 0, 0, 0])
+    ip = _start()
+    ip.load([Lin(tuple(a), speed=0.8, blend=0.0015), Lin(tuple(b), speed=0.8)])
     pos, vel, acc, status, _ = _run(ip)
     assert status[-1] == InterpStatus.IDLE
     _assert_limits(pos, vel, acc)
+    near = np.linalg.norm(_tcp(pos) - a[:3], axis=1).min()
+    assert 0.0002 < near <= 0.00075  # it flew through the zone
+    assert np.abs(pos[-1] - inverse_kinematics(b)).max() < 1e-9

@@ -20,7 +20,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from agebot_core.planning.feedrate import GeometricPath, quintic_coefficients
-from agebot_core.planning.paths import Piece, _es_rotation
+from agebot_core.planning.paths import CirclePath, Piece, _es_rotation
 
 
 def _state(piece: Piece, s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -189,6 +189,19 @@ class CompositePath(GeometricPath):
         """``segment 3`` for messages."""
         seg, _ = self.segment_at(s)
         return self.names.get(seg, f"segment {seg}")
+
+    def turn_hint(self, s: float) -> str:
+        """What to change where the path turns too tightly at ``s`` (for messages)."""
+        k = min(max(bisect.bisect_right(self._start_list, s) - 1, 0), len(self.items) - 1)
+        it = self.items[k]
+        if it.next_piece is None:
+            if isinstance(it.piece, CirclePath):
+                return "program a circle of a larger radius"
+            return super().turn_hint(s)
+        names = [self.names.get(k, f"segment {k}") for k in (it.segment, it.next_segment)]
+        zone = self.blend_lengths[self.pieces.index(it.next_piece) - 1]
+        return (f"the blend of {names[0]} into {names[1]} (zone {zone * 1e3:.3f} mm) is too "
+                "tight: use a larger blend zone or an exact stop (blend 0) there")
 
 
 __all__ = ["BlockItem", "CompositePath", "blend_coefficients"]

@@ -62,6 +62,14 @@ STALL_TIME = 2.0
 """A feed that runs below ``STALL_RATIO`` of its wanted speed this long [s] is a stall."""
 STALL_RATIO = 1e-3
 """Share of the wanted speed ``override * U(s)`` under which the feed counts as stalled [-]."""
+MIN_TURN_RADIUS = 1e-3
+"""Smallest turn radius [m] of a CP path: a tighter turn (a near-cusp of a NURBS whose control
+polygon doubles back, a tiny blend zone at a sharp corner) is refused before any motion, as the
+feed could not be planned within the axis limits there. It is ``TURN_STEPS`` of the finest grid
+step ``MIN_TURN_RADIUS / TURN_STEPS``."""
+TURN_STEPS = 20
+"""Grid steps per turn radius the tables are refined to [-] (a turn counts as resolved from 14
+steps on: 0.7 of it)."""
 
 
 @dataclass(frozen=True)
@@ -191,6 +199,11 @@ class GeometricPath:
     def describe(self, s: float) -> str:  # pragma: no cover
         """Which programmed segment holds parameter ``s`` (for messages)."""
         raise NotImplementedError
+
+    def turn_hint(self, s: float) -> str:
+        """What to change where the path turns too tightly at ``s`` (for messages)."""
+        return ("move the control points apart (a control polygon that doubles back makes a "
+                "near-cusp), use a larger blend zone or an exact stop (blend 0) there")
 
 
 _BIG = 1e9
@@ -329,7 +342,6 @@ class PathTable:
     min_jerk: RangeMin
     nominal_time: float
     """Estimated duration at 100 % override from rest [s]."""
-
     @property
     def nodes(self) -> int:
         """Number of grid cells."""
@@ -434,6 +446,56 @@ def _fine_derivatives(path: GeometricPath, s: np.ndarray, x: np.ndarray, q: np.n
     return x1, x2, q1, q2, t1, t2
 
 
+def _radius(d2: np.ndarray) -> np.ndarray:
+    """Turn radius ``1 / |tcp''(s)|`` [m] from second s-derivatives of the TCP (n, 3)."""
+    return 1.0 / np.maximum(np.linalg.norm(d2, axis=1), 1e-12)
+
+
+def turn_radii(s: np.ndarray, t1: np.ndarray, t2: np.ndarray) -> np.ndarray:
+    """Turn radius estimate [m] of the TCP path at the nodes ``s``: ``1 / |tcp''(s)|``.
+
+    ``t1``, ``t2`` are the TCP's first and second s-derivatives at the nodes (over +-20 µm).
+    For a path in TCP arc length this is the radius of curvature; where the parameter is not
+    the arc length (a blend that reverses along its line, a turn of the wrist) it is the scale
+    on which the TCP's direction and speed change, which the grid must resolve. The node's own
+    value is lowered to ``ds / |t1(i + 1) - t1(i)|`` of either cell, an upper bound of the
+    smallest radius within the cell: a near-cusp between nodes cannot hide (its tangent
+    reverses).
+    """
+    ds = np.diff(s)
+    cell = ds / np.maximum(np.linalg.norm(np.diff(t1, axis=0), axis=1), 1e-300)
+    return np.minimum.reduce([_radius(t2), np.r_[cell, np.inf], np.r_[np.inf, cell]])
+
+
+def _sharpest_turn(path: GeometricPath, s: float, ds: float) -> float:
+    """Smallest turn radius [m] within ``ds`` of ``s`` (for messages).
+
+    Second differences on grids 500 times finer, zoomed in on the sharpest place until the
+    radius found spans 50 steps (or 1 nm).
+    """
+    lo, hi = max(s - ds, 0.0), min(s + ds, path.length)
+    best = math.inf
+    for _ in range(4):
+        ss = np.linspace(lo, hi, 1001)
+        _, tcp = path.evaluate(ss)
+        step = float(ss[1] - ss[0])
+        r = _radius((tcp[2:] - 2.0 * tcp[1:-1] + tcp[:-2]) / (step * step))
+        k = int(np.argmin(r))
+        best = min(best, float(r[k]))
+        if r[k] >= 50 * step or step < 1e-9:
+            break
+        lo, hi = max(float(ss[k]) - step, 0.0), min(float(ss[k + 2]) + step, path.length)
+    return best
+
+
+def _turn_refused(path: GeometricPath, s: float, radius: float, allowed: float) -> PlanningError:
+    found = f"{radius * 1e3:.3f} mm" if radius >= 1e-6 else "less than 0.001 mm"
+    return PlanningError(
+        f"{path.describe(s)} at {s * 1e3:.1f} mm along the path: the TCP path turns with a "
+        f"radius of {found}, below the smallest turn radius the feed can follow, "
+        f"{allowed * 1e3:.3f} mm: {path.turn_hint(s)}")
+
+
 def _time_estimate(brake: np.ndarray, acc: np.ndarray, jerk: np.ndarray, ds: float,
                    v_start: float) -> float:
     """Duration [s] of the forward acceleration pass under the envelope, plus jerk ramps."""
@@ -472,13 +534,16 @@ def build_table(path: GeometricPath, p: RobotParams = DEFAULT_PARAMS, elbow: int
 
     Raises:
         PlanningError: a pose on the path is unreachable, singular or outside a joint limit,
-            or the joints jump between grid nodes (a singularity is crossed).
+            the joints jump between grid nodes (a singularity is crossed), or the TCP path turns
+            tighter than :data:`MIN_TURN_RADIUS` (naming the segment, the place along the path,
+            the radius found and the one allowed).
     """
     from agebot_core.planning.paths import ORIENTATION_RADIUS
 
     length = float(path.length)
     ds_want = ds_target
-    for _ in range(2):  # a second pass on a finer grid for tight curves
+    ds_min = MIN_TURN_RADIUS / TURN_STEPS
+    for _ in range(8):  # finer passes until the grid resolves the tightest turn
         n = int(min(max(16, math.ceil(length / ds_want)), MAX_NODES))
         ds = length / n
         s = np.arange(n + 1) * ds
@@ -498,13 +563,20 @@ def build_table(path: GeometricPath, p: RobotParams = DEFAULT_PARAMS, elbow: int
                                 f"{math.degrees(jump[k]):.1f} deg between two points "
                                 f"{ds * 1e3:.2f} mm apart (the path crosses a singularity)")
         x1, x2, q1, q2, t1, t2 = _fine_derivatives(path, s, x, q, tcp, p, elbow)
-        # the grid must resolve the tightest turn of the TCP path (radius >= 20 steps)
         q3 = np.gradient(q2, ds, axis=0)
-        kappa = float(np.max(np.linalg.norm(t2, axis=1)))
-        finer = 0.05 / max(kappa, 1e-9)
+        # the grid must resolve the tightest turn of the TCP path (TURN_STEPS per radius); a
+        # turn tighter than MIN_TURN_RADIUS (or than a grid of MAX_NODES resolves) is refused
+        radius = turn_radii(s, t1, t2)
+        k = int(np.argmin(radius))
+        allowed = max(MIN_TURN_RADIUS, 0.7 * TURN_STEPS * length / MAX_NODES)
+        if radius[k] < allowed:
+            r_k = min(float(radius[k]), _sharpest_turn(path, float(s[k]), ds))
+            raise _turn_refused(path, float(s[k]), r_k, allowed)
+        finer = float(radius[k]) / TURN_STEPS
         if finer >= 0.7 * ds or n >= MAX_NODES:
             break
-        ds_want = max(finer, 5e-5)
+        # at least halve the step: the finest grid (ds_min) resolves MIN_TURN_RADIUS
+        ds_want = max(min(finer, 0.5 * ds), ds_min)
     # third derivatives jump at knots and blend ends, and peak between nodes in tight turns:
     # a margin on top of the grid values
     q3 = q3 * 1.1
@@ -623,6 +695,23 @@ def build_table(path: GeometricPath, p: RobotParams = DEFAULT_PARAMS, elbow: int
 
 # ---------------------------------------------------------------------------------------------
 # run time
+
+
+def _lowest_velocity(traj: Trajectory) -> float:
+    """Lowest velocity [m/s] of a 1-DoF ruckig trajectory (exact, over its constant-jerk
+    phases and its brake pre-phases)."""
+    prof = traj.profiles[0][0]
+    phases = [(prof.brake.t[k], prof.brake.j[k], prof.brake.a[k], prof.brake.v[k])
+              for k in range(2)]
+    phases += [(prof.t[k], prof.j[k], prof.a[k], prof.v[k]) for k in range(7)]
+    low = prof.v[7]
+    for t, j, a, v in phases:
+        if t <= 0.0:
+            continue
+        low = min(low, v, v + a * t + 0.5 * j * t * t)
+        if j != 0.0 and 0.0 < -a / j < t:
+            low = min(low, v - 0.5 * a * a / j)
+    return low
 
 
 class FeedStatus(IntEnum):
@@ -749,6 +838,11 @@ class FeedrateGenerator:
         except RuckigError:
             return False
         if res not in (Result.Working, Result.Finished):
+            return False
+        # the path must never run backwards (a discrete duration can make ruckig overshoot)
+        ext = traj.position_extrema[0]
+        if (ext.min < self.s - 1e-10 or ext.max > self._len + 1e-10
+                or _lowest_velocity(traj) < -1e-9):
             return False
         dur = traj.duration
         k = max(2, int(dur / (8 * self.dt)) + 1)
@@ -940,8 +1034,10 @@ def simulate(table: PathTable, dt: float = 0.0005, s0: float = 0.0, v0: float = 
 __all__ = [
     "DEFAULT_MARGINS",
     "DS_TARGET",
+    "MIN_TURN_RADIUS",
     "STALL_RATIO",
     "STALL_TIME",
+    "TURN_STEPS",
     "FeedMargins",
     "FeedStatus",
     "FeedrateGenerator",
@@ -955,4 +1051,5 @@ __all__ = [
     "simulate",
     "speed_for_distance",
     "stop_distance",
+    "turn_radii",
 ]
