@@ -19,20 +19,27 @@ acceleration a and jerk j. The plan gives the path constant-per-node limits:
 - ``brake`` B(s): the look-ahead envelope. From ``(s, v <= B(s), a = 0)`` a time-optimal
   jerk-limited brake (with the lowest A and J on its way) reaches every U ahead in time and
   stops at the end. It is exact for that brake model (closed-form brake distances, on a
-  4x coarser grid with cell minima, refined conservatively; the end exactly).
+  4x coarser grid with cell minima, refined conservatively; the end exactly). Brakes are then
+  chained: one may end at any node ahead at that node's B with zero acceleration, so a slow
+  stretch with low limits (a tight corner) costs its low A and J only once the feed is in it;
+- ``level_acc``: per speed level w, the path acceleration every coordinate allows at speeds
+  up to w. At low speed the speed-dependent terms need little room, so the feed may speed up
+  harder than A(s) while the ramp of its acceleration to zero keeps it under the level.
 
 Run time (:class:`FeedrateGenerator`, once per 0.5 ms cycle): a 1-DoF ruckig velocity step
 towards ``override * U(s)`` (0 for a stop) is taken if the state it leads to is *safe*: ramping
-its acceleration to zero (or ending its deceleration at once) lands under B and U, and never
-needs the path to run backwards. Otherwise the largest constant jerk that keeps the state safe
-is found by bisection. Near the end a 1-DoF ruckig position move lands exactly on
-``(length, 0, 0)``. Override, pause and stop therefore act at any cycle, jerk-limited, and never
-push an axis past a limit. A feed that stays far below its wanted speed for seconds (a stall,
-never expected) raises a :class:`PlanningError` instead of creeping on without end.
+its acceleration to zero (or ending its deceleration at once) lands under B and U, never
+needs the path to run backwards, and an acceleration above A(s) stays within its speed level.
+Otherwise the largest constant jerk that keeps the state safe is found by bisection. Near the
+end a 1-DoF ruckig position move lands exactly on ``(length, 0, 0)``. Override, pause and stop
+therefore act at any cycle, jerk-limited, and never push an axis past a limit. A feed that
+stays far below its wanted speed for seconds (a stall, never expected) raises a
+:class:`PlanningError` instead of creeping on without end.
 """
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 from enum import IntEnum
@@ -78,11 +85,11 @@ class FeedMargins:
 
     safety: float = 0.99
     """Fraction of every limit the plan may use [-]."""
-    shares: tuple[float, ...] = (0.9, 0.7, 0.5, 0.35, 0.2)
+    shares: tuple[float, ...] = (0.97, 0.9, 0.8, 0.7, 0.6, 0.5, 0.35, 0.2)
     """Shares of each axis's acceleration and jerk tried for the path's own acceleration and
     jerk; the rest is left to the speed-dependent terms (theta'' v^2, theta''' v^3). The share
     with the shortest estimated time is kept [-]."""
-    corner_speed: float = 0.85
+    corner_speed: float = 0.8
     """Where a larger path acceleration would cost more speed than this fraction of the best
     speed limit (tight curves), the acceleration limit is lowered [-]."""
 
@@ -259,14 +266,46 @@ def _brake_direct(ue: np.ndarray, acc: np.ndarray, jerk: np.ndarray, h: float) -
     return brake
 
 
+def _brake_chain(ue: np.ndarray, acc: np.ndarray, jerk: np.ndarray, h: float,
+                 b0: np.ndarray) -> np.ndarray:
+    """Raise a valid envelope ``b0`` by chaining brakes.
+
+    From node i a brake may end at any node k ahead at ``b0[k]`` with zero acceleration (from
+    where ``b0``'s own brake goes on), if it honours every ``U`` up to k with the lowest limits
+    up to k only. So a slow stretch with low limits (a tight corner) costs its own low limits
+    only once the feed is in it, not over the whole brake towards it.
+    """
+    n1 = ue.size
+    reach = stop_distance(float(ue.max()), float(acc.min()), float(jerk.min()))
+    width = int(min(n1 - 1, math.ceil(reach / h) + 2))
+    a_w = acc.copy()
+    j_w = jerk.copy()
+    pref = ue.copy()
+    best = b0.copy()
+    for k in range(1, width + 1):
+        m = n1 - k
+        a_w = np.minimum(a_w[:m], acc[k:])
+        j_w = np.minimum(j_w[:m], jerk[k:])
+        pref[:m] = np.minimum(pref[:m], speed_for_distance(k * h, ue[k:], a_w, j_w))
+        cand = np.minimum(pref[:m], speed_for_distance(k * h, b0[k:], a_w, j_w))
+        best[:m] = np.maximum(best[:m], cand)
+    return best
+
+
+CHAIN_PASSES = 2
+"""Chaining passes of :func:`_brake_chain` over the look-ahead envelope [-]."""
+
+
 def brake_envelope(u_lim: np.ndarray, acc: np.ndarray, jerk: np.ndarray, ds: float,
-                   v_end: float = 0.0, coarse: int = 4) -> np.ndarray:
+                   v_end: float = 0.0, coarse: int = 4, chain: int = CHAIN_PASSES
+                   ) -> np.ndarray:
     """B(s): highest speed at zero acceleration that can still honour U ahead and the end.
 
     For every pair of nodes ``i < c`` the brake from node i must reach ``U(c)`` by node c with
     the lowest acceleration and jerk limits between them, and ``v_end`` at the last node. The
     speed limits are handled on a grid ``coarse`` times coarser with cell minima (then refined
-    conservatively); the end exactly.
+    conservatively); the end exactly. ``chain`` passes of :func:`_brake_chain` then raise it
+    where a brake may end in front of a slow stretch with lower limits.
     """
     n1 = u_lim.size
     # the end: exact, with the lowest limits from each node to the end
@@ -275,7 +314,10 @@ def brake_envelope(u_lim: np.ndarray, acc: np.ndarray, jerk: np.ndarray, ds: flo
     dist = (n1 - 1 - np.arange(n1)) * ds
     end = speed_for_distance(dist, min(v_end, float(u_lim[-1])), a_suf, j_suf)
     if coarse <= 1 or n1 < 8 * coarse:
-        return np.minimum(_brake_direct(u_lim.copy(), acc, jerk, ds), end)
+        b_f = _brake_direct(u_lim.copy(), acc, jerk, ds)
+        for _ in range(chain):
+            b_f = _brake_chain(u_lim, acc, jerk, ds, b_f)
+        return np.minimum(b_f, end)
     nc = (n1 - 1 + coarse - 1) // coarse
     pad = nc * coarse + 1 - n1
     up = np.r_[u_lim, np.full(pad, u_lim[-1])]
@@ -290,6 +332,8 @@ def brake_envelope(u_lim: np.ndarray, acc: np.ndarray, jerk: np.ndarray, ds: flo
     lim_a = np.minimum(cells_a, np.r_[cells_a[1:], cells_a[-1]])
     lim_j = np.minimum(cells_j, np.r_[cells_j[1:], cells_j[-1]])
     b_c = _brake_direct(cells_u, lim_a, lim_j, coarse * ds)
+    for _ in range(chain):
+        b_c = _brake_chain(cells_u, lim_a, lim_j, coarse * ds, b_c)
     # refine: from fine node i, reach the next coarse node's envelope by it, under the cell's U
     i = np.arange(n1)
     c_next = np.minimum((i + coarse - 1) // coarse, nc)
@@ -342,6 +386,14 @@ class PathTable:
     min_jerk: RangeMin
     nominal_time: float
     """Estimated duration at 100 % override from rest [s]."""
+    speed_levels: tuple[float, ...] = ()
+    """Path speeds [m/s], rising, of the tables in ``level_acc``."""
+    level_acc: tuple[list[float], ...] = ()
+    """Per speed level: the path acceleration [m/s^2] every coordinate allows at any speed up
+    to that level (with ``|j| <= J``), the lowest over the stretch a ramp of the acceleration
+    to zero covers from each node on, never below A(s). The feed may speed up harder than A(s)
+    at low speed with it; one list per level, (n + 1,)."""
+
     @property
     def nodes(self) -> int:
         """Number of grid cells."""
@@ -516,6 +568,49 @@ def _time_estimate(brake: np.ndarray, acc: np.ndarray, jerk: np.ndarray, ds: flo
     return float(np.sum(cell) + np.median(acc / jerk))
 
 
+SPEED_LEVELS = 12
+"""Number of speed levels with their own acceleration limits (see ``PathTable.level_acc``)."""
+
+
+def _level_accelerations(u_lim: np.ndarray, acc: np.ndarray, jerk: np.ndarray, a1: np.ndarray,
+                         a2: np.ndarray, a3: np.ndarray, am: np.ndarray, jm: np.ndarray,
+                         ds: float) -> tuple[tuple[float, ...], tuple[list[float], ...]]:
+    """Acceleration limits of the path at speed levels (for :attr:`PathTable.level_acc`).
+
+    At a speed ``v <= w`` a path acceleration ``a`` keeps coordinate k within its limits if
+    ``|y'| a + |y''| w^2 <= a_max`` and ``|y'''| w^3 + 3 |y''| w a + |y'| J <= j_max``: the
+    speed-dependent terms need less room at low speed, so the path may speed up harder there.
+    Each level's values are the lowest within 2 nodes behind and over the stretch a ramp of
+    the acceleration to zero (with the lowest J) covers at that speed; never below A(s).
+    """
+    n1 = u_lim.size
+    top = float(u_lim.max())
+
+    def widen(y: np.ndarray) -> np.ndarray:
+        return np.maximum.reduce([y, np.r_[y[1:], y[-1:]], np.r_[y[:1], y[:-1]],
+                                  np.r_[y[2:], y[-2:]], np.r_[y[:2], y[:-2]]])
+
+    b1, b2 = widen(a1), widen(a2)
+    j_lo = float(jerk.min())
+    idx = np.arange(n1)
+    levels: list[float] = []
+    out: list[list[float]] = []
+    for k in range(1, SPEED_LEVELS + 1):
+        w = top * k / SPEED_LEVELS
+        room_j = jm[None, :] - b1 * jerk[:, None] - a3 * w**3
+        lim_a = np.where(b1 > 1e-12, (am[None, :] - b2 * w * w) / np.maximum(b1, 1e-12), _BIG)
+        lim_j = np.where(b2 * w > 1e-12, room_j / np.maximum(3.0 * b2 * w, 1e-12), _BIG)
+        lim_j = np.where(room_j > 0.0, lim_j, 0.0)
+        lim = np.clip(np.minimum(lim_a, lim_j).min(axis=1), 0.0, 50.0)
+        lim = np.maximum(lim, acc)
+        reach = 1.5 * w * float(lim.max()) / j_lo + 2 * ds
+        width = int(min(n1 - 1, math.ceil(reach / ds) + 2))
+        lim = RangeMin(lim).query(np.maximum(idx - 2, 0), np.minimum(idx + width, n1 - 1))
+        levels.append(w)
+        out.append(np.maximum(lim, acc).tolist())
+    return tuple(levels), tuple(out)
+
+
 def build_table(path: GeometricPath, p: RobotParams = DEFAULT_PARAMS, elbow: int = 1,
                 margins: FeedMargins = DEFAULT_MARGINS, v_end: float = 0.0,
                 ds_target: float = DS_TARGET, tcp_velocity_limit: float | None = None,
@@ -679,6 +774,7 @@ def build_table(path: GeometricPath, p: RobotParams = DEFAULT_PARAMS, elbow: int
         if est < best[0]:
             best = (est, arrays)
     nominal, (u_lim, acc_f, jerk_f, brake) = best
+    levels, level_acc = _level_accelerations(u_lim, acc_f, jerk_f, a1, a2, a3, am, jm, ds)
 
     table = PathTable(
         length=length, ds=ds, elbow=elbow,
@@ -687,7 +783,7 @@ def build_table(path: GeometricPath, p: RobotParams = DEFAULT_PARAMS, elbow: int
         x_nodes=x, q_nodes=q,
         vel_lim=u_lim, acc_lim=acc_f, jerk_lim=jerk_f, brake=brake,
         min_vel=RangeMin(u_lim), min_acc=RangeMin(acc_f), min_jerk=RangeMin(jerk_f),
-        nominal_time=nominal,
+        nominal_time=nominal, speed_levels=levels, level_acc=level_acc,
     )
     _ = table.lists
     return table
@@ -758,6 +854,9 @@ class FeedrateGenerator:
         self._stall_cycles = max(1, int(STALL_TIME / dt))
         self._min_vel = table.min_vel.query1
         self._min_jerk = table.min_jerk.query1
+        self._min_acc = table.min_acc.query1
+        self._levels = list(table.speed_levels)
+        self._level_acc = table.level_acc
 
     # -- helpers -------------------------------------------------------------------------------
 
@@ -808,6 +907,11 @@ class FeedrateGenerator:
         i0 = n if i0 > n else i0
         if top > self._min_vel(i, i0) * (1.0 + 1e-9):
             return False
+        if aa > self._min_acc(i, i + 2 if i + 2 < n else n) * (1.0 + 1e-9):
+            # above A(s): only while the speed stays under a level that allows it
+            lv = bisect.bisect_left(self._levels, top)
+            if lv >= len(self._levels) or aa > self._level_acc[lv][i] * (1.0 + 1e-9):
+                return False
         if s0 >= self._len:
             return s0 <= self._len + 1e-9 and v0 <= self._b[n] + 1e-9
         j = int(s0 * self._inv_ds)
@@ -897,6 +1001,20 @@ class FeedrateGenerator:
         # the limits of the cells this cycle and the next ramp may touch
         acc = self.table.min_acc.query1(lo, hi)
         jerk = self._ramp_jerk(s, v, a, self._min_jerk(lo, hi))
+        acc_run = acc
+        if not self.stopping and self._levels:
+            # speeding up at low speed may use more than A(s) (PathTable.level_acc): the most
+            # a level allows from which the ramp to zero keeps the speed under that level
+            ap = a if a > 0.0 else 0.0
+            for lv in range(bisect.bisect_left(self._levels, v + 0.5 * ap * ap / jerk),
+                            len(self._levels)):
+                room = self._levels[lv] - v
+                cand = self._level_acc[lv][lo]
+                cap = math.sqrt(2.0 * jerk * room) if room > 0.0 else 0.0
+                if cap < cand:
+                    cand = cap
+                if cand > acc_run:
+                    acc_run = cand
         target = 0.0
         if not self.stopping:
             u = self._u[i]
@@ -935,7 +1053,7 @@ class FeedrateGenerator:
         inp.current_velocity = [v]
         inp.current_acceleration = [a]
         inp.target_velocity = [target]
-        inp.max_acceleration = [acc]
+        inp.max_acceleration = [acc_run]
         inp.max_jerk = [jerk]
         try:
             res = self._otg.update(inp, self._out)
@@ -951,7 +1069,7 @@ class FeedrateGenerator:
             v1 = 0.0
             s1 = max(s1, s)
         if not self._safe(s1, v1, a1, jerk):
-            j_lo = min(max(-jerk, (-acc - a) / dt), jerk)
+            j_lo = min(max(-jerk, (-acc_run - a) / dt), jerk)
             s1, v1, a1 = self._largest_safe(s, v, a, j_lo, max(min((a1 - a) / dt, jerk), j_lo),
                                             jerk)
         if s1 > self._len:
