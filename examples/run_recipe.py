@@ -10,9 +10,10 @@ from _common import connect
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "rinse-dry.yaml"
 
-robot, _ = connect(__doc__ or "")
+robot, args = connect(__doc__ or "", lambda p: p.add_argument(
+    "--recipe", type=Path, default=RECIPE, help=f"recipe YAML (default {RECIPE.name})"))
 with robot:
-    report = robot.upload_recipe(RECIPE.read_text())
+    report = robot.upload_recipe(args.recipe.read_text())
     check = report["check"]
     print(f"recipe {report['name']}: check {'passed' if check['ok'] else 'FAILED'}, "
           f"cycle time {check.get('cycle_time_s')} s")
@@ -25,7 +26,7 @@ with robot:
         robot.reset()
     if robot.state()["state"] == "disabled":
         robot.enable()
-    run = robot.run_recipe(report["name"])["run"]
+    run = robot.run_recipe(report["name"], timeout=300.0)["run"]  # planning takes seconds
     while True:
         latest = next(r for r in robot.recipe_runs() if r["id"] == run)
         if latest["outcome"] != "running":

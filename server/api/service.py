@@ -48,6 +48,9 @@ FAULTS = {"overcurrent": codecs.Injection.OVERCURRENT,
           "encoder_freeze": codecs.Injection.ENCODER_FREEZE,
           "following_error": codecs.Injection.FOLLOWING_ERROR}
 MAX_WAIT_S = 3600.0
+INLINE_VERBS = frozenset({"state", "alarms"})
+"""Verbs answered on Zenoh's callback thread, without the hop to a worker: they only copy the
+last state snapshot (one thread wake-up less on the way of ``api/state``)."""
 
 
 class ApiService:
@@ -71,7 +74,6 @@ class ApiService:
         self._register()
         self._prefix = keys.api_key(robot_id, "state").rsplit("/", 1)[0] + "/"
         self._pool = ThreadPoolExecutor(max_workers=16, thread_name_prefix="agebot-api")
-        self._state_json: tuple[int, str] = (-1, "")
         self._queryable = session.declare_queryable(keys.api_wildcard(robot_id), self._on_query)
         self._watchdog = threading.Thread(target=self._watch_lease, daemon=True,
                                           name="agebot-lease")
@@ -117,31 +119,10 @@ class ApiService:
         key = str(query.key_expr)
         verb = key[len(self._prefix):] if key.startswith(self._prefix) else key
         raw = query.payload.to_bytes() if query.payload is not None else b""
-        seq, state_json = self._state_json
-        if verb == "state" and seq == getattr(self.ctl, "snapshot_seq", None) \
-                and self._valid(raw):
-            # the last state publication, as it was sent, while no newer snapshot exists (a
-            # command's reply comes after one): no thread hop, no serialization
-            try:
-                query.reply(query.key_expr, '{"ok": true, "state": ' + state_json + "}")
-            finally:
-                query.drop()
+        if verb in INLINE_VERBS:  # a copy of the last snapshot: no thread hop for it
+            self._answer(query, verb, raw)
             return
         self._pool.submit(self._answer, query, verb, raw)
-
-    @staticmethod
-    def _valid(raw: bytes) -> bool:
-        try:
-            parse_payload(raw)
-        except ApiError:
-            return False
-        return True
-
-    def set_state_json(self, text: str, seq: int) -> None:
-        """The JSON of the state just published (``control`` included) and the controller's
-        ``snapshot_seq`` it was made from: ``api/state`` answers with it while that snapshot
-        is the latest."""
-        self._state_json = (seq, text)
 
     def _answer(self, query: zenoh.Query, verb: str, raw: bytes) -> None:
         reply = self.dispatch(verb, raw)

@@ -32,6 +32,7 @@ from __future__ import annotations
 import contextlib
 import gc
 import os
+import struct
 import threading
 import time
 
@@ -78,6 +79,39 @@ def make_loop_thread_realtime(priority: int) -> str:
     except (AttributeError, OSError) as exc:
         return f"normal ({exc})"
     return f"SCHED_FIFO {priority}"
+
+
+_latency_fd: int | None = None
+
+
+def hold_cpu_wakeup_latency(microseconds: int = 0) -> str:
+    """Ask the kernel to keep CPU wake-ups within ``microseconds`` while this process lives.
+
+    A PM QoS request on ``/dev/cpu_dma_latency`` (what ``cyclictest`` and real-time motion
+    controllers do): idle CPUs then stay in shallow idle states (at 0: they poll) instead of
+    halting. In this VM an idle vCPU took hundreds of microseconds to wake up, and a query
+    of ``api/state`` wakes about seven threads: p50 2.0-3.1 ms on the idle machine, 0.7-0.9 ms
+    with the request held. The cost is CPU time spent polling while idle. The request ends
+    with the process. ``AGEBOT_CPU_LATENCY_US=off`` leaves the CPUs alone, another number
+    sets the bound.
+
+    Returns:
+        What was achieved, for the logs.
+    """
+    global _latency_fd
+    setting = os.environ.get("AGEBOT_CPU_LATENCY_US", str(microseconds))
+    if setting == "off":
+        return "CPU wake-up latency: not requested (AGEBOT_CPU_LATENCY_US=off)"
+    if _latency_fd is not None:
+        return "CPU wake-up latency: already requested"
+    try:
+        value = int(setting)
+        fd = os.open("/dev/cpu_dma_latency", os.O_WRONLY)
+        os.write(fd, struct.pack("i", value))
+    except (ValueError, OSError) as exc:
+        return f"CPU wake-up latency: not requested ({exc})"
+    _latency_fd = fd
+    return f"CPU wake-up latency <= {value} us requested"
 
 
 def _set_autogroup_nice(nice: int = -20) -> str:

@@ -30,7 +30,7 @@ from agebot_core.params import AXIS_NAMES
 from agebot_core.units import joints_to_display
 from server.bus import keys
 from server.bus.config import load_robot_config
-from server.bus.realtime import make_realtime, quiet_gc
+from server.bus.realtime import hold_cpu_wakeup_latency, make_realtime, quiet_gc
 from server.bus.security import acl_config, credentials_for, load_profile, write_dictionary
 from server.bus.zenoh_session import open_session
 from server.cli.lifetime import SUPERVISOR_ENV
@@ -118,6 +118,7 @@ class Supervisor:
         a = self.args
         secure = load_profile(Path(a.secure)) if a.secure else None
         credentials: dict[str, Any] = credentials_for(secure, "controller") if secure else {}
+        latency = hold_cpu_wakeup_latency()  # for the cell's lifetime (see realtime)
         if not a.virtual_time:
             make_realtime(30, "rr")  # the router carries every message of the cell
         if not a.connect:
@@ -153,6 +154,7 @@ class Supervisor:
         quiet_gc()
         if not a.headless:
             print(f"agebot: HMI on http://{a.host}:{a.http_port}", flush=True)
+        print(f"agebot: {latency}", flush=True)
         print(f"agebot: robot {a.robot_id!r} serving ({'virtual' if a.virtual_time else 'real'} "
               "time); Ctrl-C stops the cell", flush=True)
 

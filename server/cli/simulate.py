@@ -96,8 +96,10 @@ class Cell:
         return argv + list(extra)
 
     def __enter__(self) -> Cell:
+        from server.bus.realtime import hold_cpu_wakeup_latency
         from server.bus.zenoh_session import open_session
 
+        hold_cpu_wakeup_latency()  # lockstep round trips wake threads all the time
         self.router = open_session("router", listen=[self.endpoint])
         extra = ["--data-dir", str(self.data_dir)]
         if self.args.cell:
@@ -156,6 +158,8 @@ class Progress:
         self.last = 0.0
         self.text = ""
         self.chamber_log: list[tuple[float, str | None]] = []
+        self.moving_since: float | None = None
+        """Monotonic time of the first state that showed the recipe moving [s]."""
         self._lock = threading.Lock()
 
     def on_state(self, state: dict[str, Any]) -> None:
@@ -163,6 +167,8 @@ class Progress:
         t = float(state.get("t", 0.0))
         chamber = program.get("chamber")
         with self._lock:
+            if self.moving_since is None and state.get("state") == "moving":
+                self.moving_since = time.monotonic()
             if not self.chamber_log or self.chamber_log[-1][1] != chamber:
                 self.chamber_log.append((t, chamber))
         if not self.enabled or time.monotonic() - self.last < 0.2:
@@ -238,18 +244,24 @@ def simulate(args: argparse.Namespace, check: CheckReport) -> dict[str, Any]:
             sub = robot.subscribe_state(progress.on_state)
             robot.acquire("agebot-simulate")
             robot.enable()
-            robot.call("trace/record", on=True)
             uploaded = robot.upload_recipe(text)
             name = str(uploaded.get("name") or check.recipe)
             wall0 = time.monotonic()
             result = robot.run_recipe(name, wait=True, timeout=args.timeout)
-            wall = time.monotonic() - wall0
-            robot.call("trace/record", on=False)
-            csv_text = robot.trace_csv()
+            wall_end = time.monotonic()
+            # the run records its own 2 kHz trace into the cell's data dir (ours): read it
+            # there, not through trace/last (a minute of trace is ~100 MB of CSV)
+            run = next(r for r in robot.recipe_runs() if r["id"] == result.get("run"))
+            csv_text = Path(run["trace_path"]).read_text(encoding="utf-8")
             sub.close()
         finally:
             robot.close()
     progress.finish()
+    # the real-time factor is the simulation's: from the first state that shows the recipe
+    # moving to its end; planning it (before that) is reported on its own
+    started = progress.moving_since if progress.moving_since is not None else wall0
+    wall = wall_end - started
+    planning = started - wall0
     trace = analyse_trace(csv_text, params)
     sim_time = float(result.get("cycle_time_s") or result.get("duration_s")
                      or trace["duration_s"])
@@ -267,7 +279,9 @@ def simulate(args: argparse.Namespace, check: CheckReport) -> dict[str, Any]:
         "violations": trace["violations"],
         "samples": trace["samples"],
         "wall_time_s": wall,
+        "planning_wall_s": planning,
         "real_time_factor": sim_time / wall if wall > 0 else None,
+        "real_time_factor_with_planning": sim_time / (wall + planning) if wall > 0 else None,
         "drives": "in-process" if args.inproc_drives else "7 processes",
         "units": {"length": "mm", "angle": "deg", "time": "s"},
     }
@@ -320,8 +334,9 @@ def main(argv: list[str]) -> int:
     per = ", ".join(f"{k} {v:.1f} s" for k, v in report["chambers"].items())
     rtf = report["real_time_factor"]
     print(f"{args.recipe}: {report['outcome']}: cycle time {report['cycle_time_s']:.1f} s "
-          f"({per}); wall {report['wall_time_s']:.1f} s, real-time factor "
-          f"{rtf:.1f}; limit violations {report['limit_violations']}" if rtf else
+          f"({per}); planning {report['planning_wall_s']:.1f} s, then wall "
+          f"{report['wall_time_s']:.1f} s, real-time factor {rtf:.1f}; limit violations "
+          f"{report['limit_violations']}" if rtf else
           f"{args.recipe}: {report['outcome']}")
     ferr = ", ".join(f"{k.split('_ferr_')[0]} {v:.3g}" for k, v in
                      report["max_following_error"].items())

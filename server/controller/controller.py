@@ -190,8 +190,6 @@ class Controller:
         self._wake_lateness: list[float] = []
         self._initialised = False
         self._snapshot_wall = 0.0
-        self.snapshot_seq = 0
-        """Counts the snapshots taken (a command's reply comes after a fresh one)."""
         self._observer_seeded = False
         self._stream_start = 0.0
         self._segment = -1
@@ -248,11 +246,6 @@ class Controller:
         with self._snapshot_lock:
             return dict(self._snapshot)
 
-    def latest_state_seq(self) -> tuple[int, dict[str, Any]]:
-        """``(snapshot_seq, latest_state())``, taken together."""
-        with self._snapshot_lock:
-            return self.snapshot_seq, dict(self._snapshot)
-
     def current_joints(self) -> np.ndarray:
         """The commanded joints [m, rad] (thread-safe copy)."""
         return self.cmd.copy()
@@ -264,7 +257,6 @@ class Controller:
             payload = self.state_payload()
             with self._snapshot_lock:
                 self._snapshot = payload
-                self.snapshot_seq += 1
 
     # -- events and alarms ------------------------------------------------------------------
     @property

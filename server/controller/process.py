@@ -114,12 +114,10 @@ class ControllerProcess:
         sys.setswitchinterval(0.001)  # a planning API thread yields the GIL to the loop often
         self.controller.start()
         while not self.stop_event.wait(STATE_PERIOD_S):
-            seq, state = self.controller.latest_state_seq()
+            state = self.controller.latest_state()
             if state:
                 state["control"] = {"holder": self.api.lease.holder()}
-                text = json.dumps(state, allow_nan=False, default=float)
-                self._state_pub.put(text)
-                self.api.set_state_json(text, seq)
+                self._state_pub.put(json.dumps(state, allow_nan=False, default=float))
         return 0
 
     def close(self) -> None:

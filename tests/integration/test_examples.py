@@ -19,9 +19,9 @@ def cell(tmp_path_factory: pytest.TempPathFactory):
         c.stop()
 
 
-def run_example(cell: Cell, name: str, timeout: float = 120.0) -> str:
+def run_example(cell: Cell, name: str, *args: str, timeout: float = 120.0) -> str:
     out = subprocess.run([sys.executable, str(ROOT / "examples" / name), "--connect",
-                          cell.endpoint, "--robot-id", cell.robot_id], cwd=ROOT,
+                          cell.endpoint, "--robot-id", cell.robot_id, *args], cwd=ROOT,
                          capture_output=True, text=True, timeout=timeout)
     assert out.returncode == 0, out.stdout + out.stderr
     return out.stdout
@@ -47,7 +47,13 @@ def test_teach_points(cell: Cell) -> None:
 
 
 def test_run_recipe(cell: Cell) -> None:
-    out = run_example(cell, "run_recipe.py", timeout=600.0)
+    short = ROOT / "tests" / "browser" / "recipes" / "hmi-short.yaml"  # ~10 s, not 2 min
+    # the check plans from where the robot stands: start where the recipe's author meant to
+    # (its home), not where the previous example left the robot (a wall is in the way there)
+    with cell.operator("pytest-examples") as robot:
+        robot.move_ptp([600.0, 0.0, 60.0, 30.0, 63.639, 63.639, 63.639], speed=0.5, wait=True)
+        robot.release()
+    out = run_example(cell, "run_recipe.py", "--recipe", str(short), timeout=300.0)
     assert "check passed" in out
     assert any(line.strip().startswith("step ") and line.endswith(" %")
                for line in out.splitlines())  # progress was followed while it ran
