@@ -55,8 +55,10 @@ STATE = _obj({
 }, ["schema", "t", "robot_id", "mode", "state", "units", "joints", "joint_velocities", "X",
     "tcp", "override", "estop", "enabled", "program", "drives", "alarms"])
 EVENT = _obj({"schema": {"const": "agebot.event/1"}, "t": NUM, "kind": STR}, None)
-ERROR = _obj({"ok": {"const": False}, "error": {"type": "string", "minLength": 3}}, None,
-             extra=False)
+ERROR = _obj({"ok": {"const": False}, "error": {"type": "string", "minLength": 3},
+              "check": {"type": "object"},  # recipes/upload, recipes/check: the report
+              "run": {"type": "object"}},  # recipes/run with wait: the run record
+             ["ok", "error"], extra=False)
 POINT = _obj({"name": STR, "frame": {"enum": ["ACS", "MCS", "PCS"]}, "pcs": NULLABLE_STR,
               "values": VEC7, "elbow": {"enum": [1, -1]}}, ["name", "frame", "values"])
 
