@@ -63,7 +63,9 @@ def test_killed_drive_stops_the_others_within_limits_and_reset_recovers(
     moving = robot.move(type="ptp", frame="ACS", target=TARGET, speed=0.5, wait=False)
     assert wait_for(lambda: robot.state()["state"] == "moving", 2.0)
     time.sleep(0.6)
-    os.kill(cell.drive_pid("th2"), signal.SIGKILL)
+    pid = cell.drive_pid("th2")
+    t_before = robot.state()["t"]  # controller time of the last snapshot (<= 20 ms old)
+    os.kill(pid, signal.SIGKILL)
     killed = time.monotonic()
     assert wait_for(lambda: robot.state()["state"] == "error_stop", 1.0)
     assert time.monotonic() - killed < 0.5
@@ -76,6 +78,9 @@ def test_killed_drive_stops_the_others_within_limits_and_reset_recovers(
     lost = [a for a in alarms if a["code"] == "drive_lost" and a["axis"] == "th2"]
     assert lost, alarms
     t_detect = lost[0]["t"]
+    # a killed drive is seen within 100 ms (its link closes; no 10 s lease), plus the age
+    # of the snapshot read before the kill
+    assert t_detect - t_before < 0.1 + 0.05, (t_before, t_detect)
     t = rows[:, 0]
     cmd = rows[:, 1:8]
     dt = np.diff(t)[:, None]
