@@ -77,6 +77,7 @@ class DriveLink:
         # contend for the GIL with the loop, which then sent its frames milliseconds late.
         # In lockstep the answers are awaited, so a callback hands them over at once.
         self._actuals: Any = None
+        actual_sub: Any
         if lockstep:
             actual_sub = session.declare_subscriber(keys.drives_actual_wildcard(robot_id),
                                                     self._on_actual)
