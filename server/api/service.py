@@ -22,7 +22,7 @@ import zenoh
 
 from agebot_core.errors import AgebotError
 from agebot_core.frames import Cell, Frame, x_from_mcs, x_to_mcs
-from agebot_core.kinematics import forward_kinematics, inverse_kinematics
+from agebot_core.kinematics import forward_kinematics, inverse_kinematics, limit_message
 from agebot_core.params import AXIS_NAMES, X_NAMES, RobotParams
 from agebot_core.units import joints_from_display, joints_to_display, x_from_display, x_to_display
 from server.api import moves
@@ -369,6 +369,9 @@ class ApiService:
             x = forward_kinematics(joints_from_display(values), self.p)
         except AgebotError as exc:  # the core names its own variables (lengths of l1..l3)
             raise ApiError(f"joints = {show(values)}: {exc}") from exc
+        except (ValueError, ArithmeticError) as exc:  # far outside the joint ranges (1e308)
+            why = limit_message(joints_from_display(values), self.p) or str(exc)
+            raise ApiError(f"joints = {show(values)}: no forward kinematics: {why}") from exc
         return {"X": x_to_display(x).tolist(), "units": "mm, deg"}
 
     def v_inverse(self, payload: dict[str, Any]) -> dict[str, Any]:
