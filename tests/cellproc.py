@@ -9,7 +9,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -120,6 +120,25 @@ class Cell:
             os.killpg(self.process.pid, signal.SIGKILL)
         self.process.wait()
         self._log.close()
+
+
+def running_cell(data_dir: Path, ready_timeout: float = 60.0) -> Iterator[Cell]:
+    """A cell that is up for as long as the caller iterates (``yield from`` in a fixture)."""
+    cell = Cell(data_dir)
+    try:
+        cell.wait_ready(ready_timeout).close()
+        yield cell
+    finally:
+        cell.stop()
+
+
+def operating(cell: Cell, name: str) -> Iterator[Agebot]:
+    """An operator client of ``cell`` (see :meth:`Cell.operator`), closed afterwards."""
+    robot = cell.operator(name)
+    try:
+        yield robot
+    finally:
+        robot.close()
 
 
 def wait_for(predicate: Callable[[], bool], timeout: float, period: float = 0.02) -> bool:

@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-from cellproc import Cell, wait_for
+from cellproc import Cell, operating, running_cell, wait_for
 
 from agebot_core.params import DEFAULT_PARAMS as P
 from agebot_core.units import joints_to_display
@@ -21,19 +21,12 @@ TARGET = [1600.0, 10.0, 80.0, 5.0, 63.6387, 63.6387, 63.6387]
 
 @pytest.fixture(scope="module")
 def cell(tmp_path_factory: pytest.TempPathFactory):
-    c = Cell(tmp_path_factory.mktemp("ctl"))
-    try:
-        c.wait_ready(60.0).close()
-        yield c
-    finally:
-        c.stop()
+    yield from running_cell(tmp_path_factory.mktemp("ctl"))
 
 
 @pytest.fixture()
 def robot(cell: Cell):
-    r = cell.operator("pytest-ctl")
-    yield r
-    r.close()
+    yield from operating(cell, "pytest-ctl")
 
 
 def trace_array(csv_text: str) -> tuple[list[str], np.ndarray]:

@@ -95,8 +95,11 @@ def integrity(data: Path) -> str:
         return str(db.execute("PRAGMA integrity_check").fetchone()[0])
 
 
-def restarted(data: Path) -> tuple[Cell, Agebot]:
-    """A new serve on ``data``, ready; it must come up disabled and standing still."""
+def restarted(tree: dict[int, str], data: Path) -> tuple[Cell, Agebot]:
+    """After the kill: nothing of the killed cell is left and the store is intact; then a new
+    serve on ``data``, ready, which must come up disabled and standing still."""
+    assert_nothing_left(tree)
+    assert integrity(data) == "ok"
     cell = Cell(data)
     robot = cell.wait_ready(120.0)
     robot.timeout = 30.0
@@ -186,9 +189,7 @@ def test_kill_9_during_a_burst_of_point_saves_keeps_every_acknowledged_one(
             with contextlib.suppress(Exception):
                 c.session.close()
         first.stop()
-    assert_nothing_left(tree)
-    assert integrity(data) == "ok"
-    second, robot = restarted(data)
+    second, robot = restarted(tree, data)
     try:
         points = {p["name"]: p for p in robot.list_points()}
         for name, values in acked.items():
@@ -251,9 +252,7 @@ def test_kill_9_during_a_recipe_upload_keeps_the_acknowledged_version_only(
             with contextlib.suppress(Exception):
                 robot.session.close()
         first.stop()
-    assert_nothing_left(tree)
-    assert integrity(data) == "ok"
-    second, robot = restarted(data)
+    second, robot = restarted(tree, data)
     try:
         stored = robot.call("recipes/get", name="rinse-dry")["recipe"]
         if acked_second:

@@ -6,17 +6,12 @@ import subprocess
 import sys
 
 import pytest
-from cellproc import ROOT, Cell
+from cellproc import ROOT, Cell, running_cell
 
 
 @pytest.fixture(scope="module")
 def cell(tmp_path_factory: pytest.TempPathFactory):
-    c = Cell(tmp_path_factory.mktemp("examples"))
-    try:
-        c.wait_ready(60.0).close()
-        yield c
-    finally:
-        c.stop()
+    yield from running_cell(tmp_path_factory.mktemp("examples"))
 
 
 def run_example(cell: Cell, name: str, *args: str, timeout: float = 120.0) -> str:

@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 import pytest
-from cellproc import Cell, wait_for
+from cellproc import Cell, operating, running_cell, wait_for
 
 from agebot_core.params import DEFAULT_PARAMS as P
 from agebot_core.units import joints_to_display
@@ -25,19 +25,12 @@ NEAR = [700.0, -5.0, 70.0, 20.0, 63.6387, 63.6387, 63.6387]
 
 @pytest.fixture(scope="module")
 def cell(tmp_path_factory: pytest.TempPathFactory):
-    c = Cell(tmp_path_factory.mktemp("faults"))
-    try:
-        c.wait_ready(60.0).close()
-        yield c
-    finally:
-        c.stop()
+    yield from running_cell(tmp_path_factory.mktemp("faults"))
 
 
 @pytest.fixture()
 def robot(cell: Cell):
-    r = cell.operator("pytest-faults")
-    yield r
-    r.close()
+    yield from operating(cell, "pytest-faults")
 
 
 def _start_move(robot: Agebot) -> None:
