@@ -9,6 +9,7 @@ from __future__ import annotations
 import io
 import os
 import signal
+import subprocess
 import time
 
 import numpy as np
@@ -97,6 +98,75 @@ def test_frozen_drive_is_lost_within_its_timeout_and_the_cell_recovers(cell: Cel
     # thawed, it answers again (with its own watchdog fault from the missed setpoints)
     assert wait_for(lambda: robot.state()["drives"][3]["alive"], 5.0)
     _reset_to_standby(robot)
+
+
+def _drive_link(cell: Cell, pid: int) -> int:
+    """Local port of the one TCP connection from process ``pid`` to the cell's router."""
+    out = subprocess.run(["ss", "-tnpH", "state", "established", "dst", f"127.0.0.1:{cell.port}"],
+                         capture_output=True, text=True, check=True).stdout
+    ports = [int(line.split()[2].rsplit(":", 1)[1]) for line in out.splitlines()
+             if f"pid={pid}," in line]
+    assert len(ports) == 1, out  # a Zenoh client has one link to its router
+    return ports[0]
+
+
+def _cut_link(cell: Cell, port: int) -> None:
+    """Destroy both ends of the router link from local ``port`` (``ss -K``), processes kept.
+
+    The kernel aborts the sockets as a link failure does that is seen at once (a reset): the
+    drive's end fails with ECONNABORTED, the router's with ECONNRESET.
+    """
+    ends = (f"( sport = :{port} and dport = :{cell.port} ) or "
+            f"( sport = :{cell.port} and dport = :{port} )")
+    res = subprocess.run(["ss", "-K", "-tnH", "state", "established", ends],
+                         capture_output=True, text=True)
+    left = subprocess.run(["ss", "-tnH", "state", "established", ends], capture_output=True,
+                          text=True).stdout
+    if res.returncode != 0 or left.strip():
+        pytest.skip(f"ss -K cannot destroy sockets here (needs CAP_NET_ADMIN and a kernel "
+                    f"with CONFIG_INET_DIAG_DESTROY): {res.stderr.strip() or left}")
+
+
+def test_cut_link_of_one_drive_stops_the_cell_and_the_drive_faults_then_reattaches(
+        cell: Cell, robot: Agebot) -> None:
+    """One drive's TCP link to the router cut while both processes keep running.
+
+    The controller sees the drive's token vanish (a killed drive, on its side): ``drive_lost``,
+    ``error_stop``, the others stop in their limits. The drive sees the controller's token
+    vanish (a lost controller, on its side): quick stop, fault ``controller lost``. Its Zenoh
+    client connects again at once, well within the drive's 3 s orphan timeout, so it stays up
+    in its fault: ``reset`` and ``enable`` bring the cell back without ``drives/restart``.
+    """
+    pid = cell.drive_pid("th3")
+    port = _drive_link(cell, pid)
+    _start_move(robot)
+    t_before = robot.state()["t"]  # controller time of the last snapshot (<= 20 ms old)
+    _cut_link(cell, port)
+    cut = time.monotonic()
+    assert wait_for(lambda: robot.state()["state"] == "error_stop", 1.0), robot.state()
+    assert time.monotonic() - cut < 0.5
+    # The first alarm names th3, seen as the link closes like a killed drive: within 100 ms
+    # plus the snapshot's age. It is drive_lost (its token vanished), or, when the drive's
+    # new link is up before the router has dropped its token, the drive's own fault.
+    first = robot.state()["alarms"][0]
+    assert first["axis"] == "th3", robot.state()["alarms"]
+    assert first["code"] in ("drive_lost", "drive_fault_controller_lost"), first
+    assert first["t"] - t_before < 0.1 + 0.05, (t_before, first)
+    _assert_stopped_within_limits(robot, skip=3)
+    # the drive re-attached on a new link, faulted by the controller's loss, not restarted
+    assert wait_for(lambda: robot.state()["drives"][3]["alive"], 3.0), robot.state()["drives"]
+    assert _drive_link(cell, pid) != port
+    drive = robot.state()["drives"][3]
+    assert drive["state"] == "Fault" and "controller lost" in (drive["fault"] or ""), drive
+    assert any(a["code"] == "drive_fault_controller_lost" and a["axis"] == "th3"
+               for a in robot.state()["alarms"]), robot.state()["alarms"]
+    stood = drive["position"]
+    time.sleep(3.5)  # past the orphan timeout: with a controller again, it does not exit
+    assert cell.drive_pid("th3") == pid
+    assert robot.state()["drives"][3]["position"] == pytest.approx(stood, abs=1e-9)
+    assert robot.state()["state"] == "error_stop"  # the fault never clears itself
+    _reset_to_standby(robot)
+    assert robot.state()["drives"][3]["position"] == pytest.approx(stood, abs=1e-3)
 
 
 @pytest.mark.parametrize(("axis", "fault", "text"), [
