@@ -224,7 +224,8 @@ class ApiService:
     def _pcs(self, name: str | None) -> Frame | None:
         if name is None:
             return None
-        stored = self.store.get_frame(name)
+        # a name the store cannot hold is no stored frame: the cell's refusal names pcs
+        stored = self.store.get_frame(name) if re.fullmatch(NAME_PATTERN, name) else None
         if stored is not None:
             ox, oy, oz = (float(v) / 1e3 for v in stored.origin_mm)
             rx, ry, rz = (float(v) for v in np.radians(stored.rotation_deg))

@@ -184,6 +184,11 @@ def test_points_save_list_rename_delete(robot: Agebot) -> None:
     assert robot.get_point("above_washing")["values"] == saved["point"]["values"]
     with pytest.raises(AgebotApiError, match=r"name = 'bad name!'"):
         robot.save_point("bad name!")
+    # an unknown PCS is refused naming pcs, also when the store could not hold its name
+    # (it used to be "name = 'no such pcs' must match ...", found by the HMI sweep)
+    for pcs in ("nosuch", "no such pcs"):
+        with pytest.raises(AgebotApiError, match=rf"pcs = '{pcs}' is not a known frame"):
+            robot.save_point("P_pcs", frame="PCS", pcs=pcs)
     validate(robot.delete_point("above_washing"), "points/delete")
     with pytest.raises(AgebotApiError, match="is not a taught point"):
         robot.get_point("above_washing")
