@@ -32,7 +32,7 @@ from server.hmi.scene import SceneView, default_camera
 from server.hmi.session import Session
 from server.hmi.status_bar import StatusBar
 from server.hmi.teach import TeachPanel
-from server.hmi.ui import STATIC_DIR, Ctx, Panel, static_text
+from server.hmi.ui import STATIC_DIR, Ctx, Panel, guard_inputs, static_text
 
 log = logging.getLogger(__name__)
 
@@ -72,6 +72,7 @@ class ClientUi:
         with tabs.add_tab("Help", viser.Icon.HELP):
             gui.add_markdown(static_text("help.md", "Help page missing (hmi_static/help.md)."))
         panels += [self.jog, self.teach, self.recipes, self.drives, self.plots, self.login]
+        guard_inputs(self.ctx, gui)
         self.panels = panels
         self.session.listeners.append(self.refresh_role)
         self.refresh_role()

@@ -9,7 +9,8 @@ import viser
 
 from agebot_core.params import AXIS_NAMES
 from agebot_core.units import joint_unit
-from server.hmi.ui import Ctx, Panel, esc, fmt
+from server.hmi.session import Refused
+from server.hmi.ui import Ctx, Panel, choice, esc, fmt
 
 FAULTS = ("overcurrent", "following_error", "encoder_freeze", "kill")
 """Faults that can be injected for commissioning and training."""
@@ -81,26 +82,30 @@ class DrivesPanel(Panel):
     def _power(self, event: viser.GuiEvent) -> None:
         if not self._mine(event):
             return
-        choice = self.power.value
+        try:
+            pick = choice(self.power)
+        except Refused as exc:
+            self.ctx.notify("Refused", str(exc))
+            return
         calls = {"Enable": lambda c: c.enable(), "Disable": lambda c: c.disable(),
                  "Reset": lambda c: c.reset()}
-        if choice in calls:
-            self.ctx.act(choice.lower(), "operator", calls[choice], lease=True)
+        self.ctx.act(pick.lower(), "operator", calls[pick], lease=True)
 
     def _restart(self, event: viser.GuiEvent) -> None:
         if not self._mine(event):
             return
         axis = self.axis.value
-        self.ctx.act(f"restart drive {axis}", "operator", lambda c: c.drives_restart(axis),
-                     lease=True, done=f"drive {axis} restarted")
+        self.ctx.act(f"restart drive {axis}", "operator",
+                     lambda c: c.drives_restart(choice(self.axis)), lease=True,
+                     done=f"drive {axis} restarted")
 
     def _inject(self, event: viser.GuiEvent) -> None:
         if not self._mine(event):
             return
         axis, fault = self.axis.value, self.fault.value
         self.ctx.act(f"inject {fault} on {axis}", "engineer",
-                     lambda c: c.inject_fault(axis, fault), lease=True,
-                     done=f"{fault} injected on {axis}")
+                     lambda c: c.inject_fault(choice(self.axis), choice(self.fault)),
+                     lease=True, done=f"{fault} injected on {axis}")
 
     def refresh_role(self) -> None:
         self.ctx.set(self.restart, "disabled", not self.ctx.session.can("operator", lease=True))

@@ -37,7 +37,7 @@ from agebot_core.units import joint_unit, joints_from_display, x_from_display, x
 from server.hmi.robot_model import robot_pose, rotation_from_wxyz, wxyz
 from server.hmi.scene import RobotView, state_arrays
 from server.hmi.session import Refused, reason
-from server.hmi.ui import Ctx, Panel, esc, sync_options
+from server.hmi.ui import Ctx, Panel, choice, esc, number, sync_options
 
 log = logging.getLogger(__name__)
 
@@ -74,6 +74,7 @@ class JogWorker:
         """True while a continuous jog runs (renewed and not stopped)."""
         self._closed = False
         self._last_refusal = 0.0
+        self._last_refusal_text = ""
         self.hold_timeout = _hold_timeout()
         """Stop a held jog after this long without a hold message [s]."""
         self.released_at = 0.0
@@ -134,13 +135,20 @@ class JogWorker:
                 cmd = self._queue.popleft()
             return cmd
 
+    def refuse(self, exc: Exception) -> None:
+        """Show why a jog input was refused (at most once a second for the same text)."""
+        self._refused(exc)
+
     def _refused(self, exc: Exception) -> None:
-        self._log(f"refused: {reason(exc)[:120]}")
+        text = reason(exc)
+        self._log(f"refused: {text[:120]}")
         now = time.monotonic()
-        if now - self._last_refusal > 1.0:
+        # hold messages come at 20 Hz: the same refusal once a second, another one at once
+        if now - self._last_refusal > 1.0 or text != self._last_refusal_text:
             self._last_refusal = now
+            self._last_refusal_text = text
             title = "Refused" if isinstance(exc, Refused) else "jog failed"
-            self.ctx.notify(title, reason(exc))
+            self.ctx.notify(title, text)
 
     def _log(self, what: str) -> None:
         self.sent.append((time.monotonic(), what))
@@ -357,11 +365,15 @@ class TargetGizmo:
     def execute(self) -> None:
         """Move to the dragged target (PTP or LIN, as chosen) on release."""
         target = self.target_x
-        mode = self.panel.gizmo_mode.value
+        try:
+            mode = choice(self.panel.gizmo_mode)
+            speed = number(self.panel.speed)
+        except Refused as exc:
+            self.ctx.notify("Refused", str(exc))
+            return
         if target is None or mode == "off":
             return
         values = [float(v) for v in x_to_display(target)]
-        speed = float(self.panel.speed.value)
         if mode == "PTP":
             self.ctx.act("move PTP to the target", "operator",
                          lambda c: c.move_ptp(values, frame="MCS", speed=speed / 100.0,
@@ -444,27 +456,45 @@ class JogPanel(Panel):
         session = self.ctx.session
 
         async def on_hold(event: viser.GuiEvent) -> None:
-            if event.client_id != session.client_id or self.mode.value != "continuous":
+            if event.client_id != session.client_id:
                 return
-            axis, frame, pcs = self._axis(index)
-            self.worker.hold(axis, sign * float(self.speed.value) / 100.0, frame, pcs)
+            try:
+                if choice(self.mode) != "continuous":
+                    return
+                axis, frame, pcs = self._axis(index)
+                velocity = sign * number(self.speed) / 100.0
+            except Refused as exc:
+                self.worker.refuse(exc)
+                return
+            self.worker.hold(axis, velocity, frame, pcs)
 
         async def on_click(event: viser.GuiEvent) -> None:
             if event.client_id != session.client_id:
                 return
             if self.mode.value == "continuous":
                 self.worker.release()
-            else:
+                return
+            try:
+                choice(self.mode)
                 axis, frame, pcs = self._axis(index)
-                self.worker.step(axis, sign * float(self.step_size.value), frame, pcs)
+                step = sign * float(choice(self.step_size))
+            except Refused as exc:
+                self.worker.refuse(exc)
+                return
+            self.worker.step(axis, step, frame, pcs)
 
         handle.on_hold(on_hold, callback_hz=HOLD_HZ)
         handle.on_click(on_click)
 
     def _axis(self, index: int) -> tuple[str, str, str | None]:
-        frame = self.frame.value
+        """Axis name, frame and PCS of button ``index``.
+
+        Raises:
+            Refused: when the frame or the PCS is not one of its options.
+        """
+        frame = choice(self.frame)
         names = AXIS_NAMES if frame == "ACS" else X_NAMES
-        return names[index], frame, (self.pcs.value if frame == "PCS" else None)
+        return names[index], frame, (choice(self.pcs) if frame == "PCS" else None)
 
     def _frame_changed(self, _: viser.GuiEvent) -> None:
         frame = self.frame.value

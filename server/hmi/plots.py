@@ -12,7 +12,8 @@ import viser
 
 from agebot_core.params import AXIS_NAMES
 from server.hmi.link import H_CMD, H_CUR, H_FERR, H_POS, H_T, H_TCP, H_VEL
-from server.hmi.ui import Ctx, Panel
+from server.hmi.session import Refused
+from server.hmi.ui import Ctx, Panel, choice
 
 WINDOWS = ("5", "10", "30", "60", "120")
 """Plot windows [s]."""
@@ -130,7 +131,11 @@ class PlotsPanel(Panel):
         if not self.live.value or now - self._last < PLOT_PERIOD_S:
             return
         self._last = now
-        rows = decimate(self.ctx.link.history.window(float(self.window.value)))
+        try:
+            window = float(choice(self.window))
+        except Refused:  # a forged value: the input's guard puts it back and says so
+            return
+        rows = decimate(self.ctx.link.history.window(window))
         axes = self._selected()
         changed = axes != self._axes
         self._axes = axes

@@ -8,7 +8,8 @@ from typing import Any
 
 import viser
 
-from server.hmi.ui import Ctx, Panel, esc, fmt, long_calls, sync_options
+from server.hmi.session import Refused
+from server.hmi.ui import Ctx, Panel, choice, esc, fmt, long_calls, sync_options
 
 NO_RECIPE = "(no recipes)"
 MAX_UPLOAD_BYTES = 256 * 1024
@@ -178,16 +179,26 @@ class RecipesPanel(Panel):
     _pending_select: str | None = None
 
     def _recipe(self) -> str | None:
-        name = self.selected.value
+        """The selected recipe, None when there is none.
+
+        Raises:
+            Refused: when the value is not one of the listed recipes.
+        """
+        name = choice(self.selected)
         return None if name == NO_RECIPE else name
 
     def _preview(self, event: viser.GuiEvent) -> None:
         if not self._mine(event):
             return
-        name = self._recipe()
+        try:
+            name = self._recipe()
+        except Refused as exc:
+            self.ctx.notify("Refused", str(exc))
+            return
         if name is None:
             self.ctx.notify("Preview", "upload or select a recipe first")
             return
+
         def preview(c: Any) -> dict[str, Any]:
             with long_calls(c):
                 return dict(c.preview_recipe(name))
@@ -202,7 +213,11 @@ class RecipesPanel(Panel):
     def _run(self, event: viser.GuiEvent) -> None:
         if not self._mine(event):
             return
-        name = self._recipe()
+        try:
+            name = self._recipe()
+        except Refused as exc:
+            self.ctx.notify("Refused", str(exc))
+            return
         if name is None:
             self.ctx.notify("Run", "upload or select a recipe first")
             return
@@ -215,12 +230,15 @@ class RecipesPanel(Panel):
     def _control(self, event: viser.GuiEvent) -> None:
         if not self._mine(event):
             return
-        choice = self.control.value
+        try:
+            pick = choice(self.control)
+        except Refused as exc:
+            self.ctx.notify("Refused", str(exc))
+            return
         calls = {"Pause": lambda c: c.pause(), "Resume": lambda c: c.resume(),
                  "Abort": lambda c: c.abort(), "Next step": lambda c: c.step()}
-        if choice in calls:
-            self.ctx.act(choice.lower(), "operator", calls[choice], lease=True)
-            self.ctx.app.refresh_runs()
+        self.ctx.act(pick.lower(), "operator", calls[pick], lease=True)
+        self.ctx.app.refresh_runs()
 
     def refresh_role(self) -> None:
         self.ctx.set(self.upload, "disabled", not self.ctx.session.can("engineer"))

@@ -8,7 +8,7 @@ from typing import Any
 import viser
 
 from server.hmi.session import Refused
-from server.hmi.ui import Ctx, Panel, esc, fmt
+from server.hmi.ui import Ctx, Panel, choice, esc, fmt, number
 
 STATE_COLORS = {
     "disabled": "grey", "standby": "green", "moving": "blue", "stopping": "orange",
@@ -105,17 +105,20 @@ class StatusBar(Panel):
     def _power(self, event: viser.GuiEvent) -> None:
         if event.client_id != self.ctx.session.client_id:
             return
-        choice = self.power.value
+        try:
+            pick = choice(self.power)
+        except Refused as exc:
+            self.ctx.notify("Refused", str(exc))
+            return
         calls = {"Enable": lambda c: c.enable(), "Disable": lambda c: c.disable(),
                  "Stop": lambda c: c.stop(), "Reset": lambda c: c.reset()}
-        if choice in calls:
-            self.ctx.act(choice.lower(), "operator", calls[choice], lease=True)
+        self.ctx.act(pick.lower(), "operator", calls[pick], lease=True)
 
     def _override(self, event: viser.GuiEvent) -> None:
         if event.client_id != self.ctx.session.client_id or self._override_from_state:
             return
-        value = float(self.override.value)
-        self.ctx.act("override", "operator", lambda c: c.set_override(value), lease=True)
+        self.ctx.act("override", "operator", lambda c: c.set_override(number(self.override)),
+                     lease=True)
 
     def _take(self, event: viser.GuiEvent) -> None:
         if event.client_id != self.ctx.session.client_id:

@@ -11,7 +11,8 @@ from typing import Any
 import viser
 
 from agebot_core.params import AXIS_NAMES, X_NAMES
-from server.hmi.ui import Ctx, Panel, esc, fmt, sync_options
+from server.hmi.session import Refused
+from server.hmi.ui import Ctx, Panel, choice, esc, fmt, number, sync_options
 
 UNITS = {
     "ACS": ("mm", "deg", "deg", "deg", "mm", "mm", "mm"),
@@ -75,41 +76,64 @@ class TeachPanel(Panel):
     def _save(self, event: viser.GuiEvent) -> None:
         if not self._mine(event):
             return
-        name = self.name.value.strip()
+        name = str(self.name.value).strip()
         frame = self.frame.value
         pcs = self.pcs.value if frame == "PCS" else None
         where = f"PCS {pcs}" if pcs else frame
-        if self.ctx.act("save point", "engineer",
-                        lambda c: c.save_point(name, frame=frame, pcs=pcs),
+
+        def save(c: Any) -> Any:
+            chosen = choice(self.frame)
+            return c.save_point(name, frame=chosen,
+                                pcs=choice(self.pcs) if chosen == "PCS" else None)
+
+        if self.ctx.act("save point", "engineer", save,
                         done=f"point {name!r} saved in {where}") is not None:
             self.ctx.app.refresh_points()
 
     def _point(self) -> str | None:
-        name = self.selected.value
+        """The selected point, None when there is none.
+
+        Raises:
+            Refused: when the value is not one of the listed points.
+        """
+        name = choice(self.selected)
         return None if name == NO_POINT else name
+
+    def _chosen(self) -> str | None:
+        """:meth:`_point`, a refusal shown to the operator as None."""
+        try:
+            return self._point()
+        except Refused as exc:
+            self.ctx.notify("Refused", str(exc))
+            return None
 
     def _go(self, event: viser.GuiEvent, kind: str) -> None:
         if not self._mine(event):
             return
-        name = self._point()
-        if name is None:
+        if self.selected.value == NO_POINT:
             self.ctx.notify("Go to point", "select a point first")
             return
-        speed = float(self.speed.value)
+        name = self._chosen()
+        if name is None:
+            return
         if kind == "ptp":
             self.ctx.act(f"go to {name} (PTP)", "operator",
-                         lambda c: c.move_ptp(name, frame="ACS", speed=speed / 100.0,
-                                              wait=False), lease=True)
+                         lambda c: c.move_ptp(name, frame="ACS",
+                                              speed=number(self.speed) / 100.0, wait=False),
+                         lease=True)
         else:
             self.ctx.act(f"go to {name} (LIN)", "operator",
-                         lambda c: c.move_lin(name, speed=2.5 * speed, wait=False), lease=True)
+                         lambda c: c.move_lin(name, speed=2.5 * number(self.speed), wait=False),
+                         lease=True)
 
     def _rename(self, event: viser.GuiEvent) -> None:
         if not self._mine(event):
             return
-        old, new = self._point(), self.new_name.value.strip()
+        old = None if self.selected.value == NO_POINT else self._chosen()
+        new = str(self.new_name.value).strip()
         if old is None or not new:
-            self.ctx.notify("Rename", "select a point and type its new name")
+            if self.selected.value == NO_POINT or new == "":
+                self.ctx.notify("Rename", "select a point and type its new name")
             return
         if self.ctx.act("rename point", "engineer", lambda c: c.rename_point(old, new),
                         done=f"{old!r} is now {new!r}") is not None:
@@ -118,7 +142,10 @@ class TeachPanel(Panel):
     def _delete(self, event: viser.GuiEvent) -> None:
         if not self._mine(event):
             return
-        name = self._point()
+        if self.selected.value == NO_POINT:
+            self.ctx.notify("Delete point", "select a point first")
+            return
+        name = self._chosen()
         if name is None:
             return
         if not self.ctx.session.can("engineer"):

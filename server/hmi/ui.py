@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import contextlib
 import html
+import inspect
 import logging
+import math
 import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -14,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 import viser
 
 from server.hmi.link import CellClient, CellLink
-from server.hmi.session import Refused, Session, reason
+from server.hmi.session import Refused, Session, reason, summary
 
 if TYPE_CHECKING:
     from server.hmi.app import HmiApp
@@ -164,3 +166,92 @@ def sync_options(dropdown: Any, options: tuple[str, ...], prefer: str | None = N
     want = prefer if prefer in options else current
     if want in options and dropdown.value != want:
         dropdown.value = want
+
+
+def choice(handle: Any, label: str | None = None) -> str:
+    """The value of a dropdown or button group, checked against its options.
+
+    A browser only sends one of them; a forged message can send anything.
+
+    Raises:
+        Refused: naming the field, the value and the options.
+    """
+    value = handle.value
+    options = tuple(str(o) for o in handle.options)
+    if not isinstance(value, str) or value not in options:
+        raise Refused(f"{label or handle.label} = {summary(repr(value), 80)} is not one of "
+                      f"{', '.join(options)}")
+    return value
+
+
+def number(handle: Any, label: str | None = None) -> float:
+    """The value of a slider, checked against its range.
+
+    Raises:
+        Refused: naming the field, the value and the range.
+    """
+    value = handle.value
+    lo, hi = float(handle.min), float(handle.max)
+    name = label or handle.label
+    try:
+        x = float(value)
+    except (TypeError, ValueError, OverflowError):
+        raise Refused(f"{name} = {summary(repr(value), 80)} is not a number") from None
+    if not (math.isfinite(x) and lo <= x <= hi):
+        raise Refused(f"{name} = {summary(repr(value), 80)} is outside {lo:g}..{hi:g}")
+    return x
+
+
+def _check(handle: Any) -> None:
+    if isinstance(handle, viser.GuiSliderHandle):
+        number(handle)
+    else:
+        choice(handle)
+
+
+def guard_inputs(ctx: Ctx, gui: viser.GuiApi) -> None:
+    """Refuse dropdown, button-group and slider values outside their options or range.
+
+    Every such input of this browser's GUI gets a gate before its callbacks: a value that no
+    browser would send (a forged message) is shown as a refusal naming the field, the input is
+    put back to its last valid value, and the panel's callbacks never see it. Call it once the
+    panels are built.
+    """
+    kinds = (viser.GuiDropdownHandle, viser.GuiButtonGroupHandle, viser.GuiSliderHandle)
+    handles = list(gui._gui_input_handle_from_uuid.values())  # viser has no public list
+    for handle in handles:
+        if isinstance(handle, kinds):
+            _gate(ctx, handle)
+
+
+def _gate(ctx: Ctx, handle: Any) -> None:
+    impl = handle._impl
+    revert = not isinstance(handle, viser.GuiButtonGroupHandle)
+    good = [handle.value]
+
+    def passes(event: viser.GuiEvent) -> bool:
+        try:
+            _check(handle)
+        except Refused as exc:
+            if event.client_id is not None:
+                ctx.notify("Refused", str(exc))
+            if revert and handle.value != good[0]:
+                handle.value = good[0]  # runs the gated callbacks again, with a valid value
+            return False
+        good[0] = handle.value
+        return True
+
+    def gated(cb: Callable[[viser.GuiEvent], Any]) -> Callable[[viser.GuiEvent], Any]:
+        if inspect.iscoroutinefunction(cb):
+            async def run_async(event: viser.GuiEvent) -> None:
+                if passes(event):
+                    await cb(event)
+            return run_async
+
+        def run(event: viser.GuiEvent) -> None:
+            if passes(event):
+                cb(event)
+        return run
+
+    callbacks = list(impl.update_cb) or [lambda _event: None]
+    impl.update_cb[:] = [gated(cb) for cb in callbacks]
