@@ -1,6 +1,7 @@
 """Soak: a real-time cell runs a recipe over and over for 10 minutes (DESIGN section 7).
 
-Figures: recipe runs completed (the value), the drives' missed setpoint samples, the largest
+Figures: recipe runs completed (the value), the drives' missed setpoint samples (in all and
+while the robot moves: at rest a missed sample loses nothing), the largest
 following error seen in the state publications [mm or deg], the resident memory growth of
 every cell process from the first run to the end [MiB], the alarms raised and the runs that
 did not complete. ``AGEBOT_SOAK_S`` shortens the run (e.g. 60 for a quick look); the 10-minute
@@ -65,6 +66,7 @@ def soak(seconds: float) -> dict[str, Any]:
             robot.enable()
             pids = _cell_pids(cell)
             worst = {"following_error": 0.0}
+            misses_moving: dict[str, int] = {"last": -1, "moving": 0}
             alarms: dict[str, str] = {}
             lock = threading.Lock()
 
@@ -76,6 +78,12 @@ def soak(seconds: float) -> dict[str, Any]:
                                                            abs(d["following_error"]))
                     for a in state["alarms"]:
                         alarms.setdefault(a["code"], a["text"])
+                    # misses while the robot moves (at rest a missed sample loses nothing:
+                    # the drive holds its last one)
+                    last, now = misses_moving["last"], int(state["deadline_misses"])
+                    if last >= 0 and state["state"] in ("moving", "stopping"):
+                        misses_moving["moving"] += max(0, now - last)
+                    misses_moving["last"] = now
 
             sub = robot.subscribe_state(on_state)
             misses0 = robot.state()["deadline_misses"]
@@ -108,6 +116,7 @@ def soak(seconds: float) -> dict[str, Any]:
     return {"name": "soak", "value": completed, "unit": "recipe runs completed",
             "seconds": seconds, "recipe": RECIPE.name, "failed_runs": failed,
             "failures": failures[:3], "deadline_misses": misses,
+            "deadline_misses_moving": misses_moving["moving"],
             "max_following_error": round(worst["following_error"], 4),
             "rss_growth_mb": max(growth.values()) if growth else None,
             "rss_growth_by_process_mb": growth, "alarms": alarms, "target": "no alarms",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import io
 import os
 import signal
 import socket
@@ -12,6 +13,8 @@ import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from server.client import Agebot, AgebotApiError
 
@@ -149,3 +152,9 @@ def wait_for(predicate: Callable[[], bool], timeout: float, period: float = 0.02
             return True
         time.sleep(period)
     return bool(predicate())
+
+
+def trace_array(csv_text: str) -> tuple[list[str], np.ndarray]:
+    """The header and the rows of a trace CSV (``trace/csv`` or a run's trace file)."""
+    header = csv_text.splitlines()[0].split(",")
+    return header, np.loadtxt(io.StringIO(csv_text), delimiter=",", skiprows=1)

@@ -7,8 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cellproc import trace_array
 
+from agebot_core.kinematics import forward_kinematics
 from agebot_core.params import DEFAULT_PARAMS
+from agebot_core.units import joints_to_display, x_to_display
 from server.cli import simulate
 from server.controller.trace import TraceRecorder
 from server.recipes import RECIPES_DIR
@@ -56,7 +59,8 @@ def test_trace_analysis_finds_following_errors_and_violations() -> None:
         cmd[0] += 0.1 * k * 0.0005  # d1 at 0.1 m/s
         ferr = np.zeros(7)
         ferr[2] = 1e-4 * np.sin(k / 50)
-        rec.add(k * 0.0005, cmd, cmd, np.zeros(7), np.zeros(7), ferr, np.full(7, 5))
+        rec.measured(cmd, np.zeros(3), np.zeros(7), ferr, np.full(7, 5))
+        rec.add(k * 0.0005, cmd)
     out = simulate.analyse_trace(rec.to_csv(), DEFAULT_PARAMS)
     assert out["samples"] == 400 and out["duration_s"] == pytest.approx(0.1995)
     assert out["limit_violations"] == 0
@@ -66,7 +70,8 @@ def test_trace_analysis_finds_following_errors_and_violations() -> None:
     for k in range(400):
         cmd = q0.copy()
         cmd[0] += 2.0 * k * 0.0005  # 2 m/s: over the 1.5 m/s of d1
-        fast.add(k * 0.0005, cmd, cmd, np.zeros(7), np.zeros(7), np.zeros(7), np.full(7, 5))
+        fast.measured(cmd, np.zeros(3), np.zeros(7), np.zeros(7), np.full(7, 5))
+        fast.add(k * 0.0005, cmd)
     bad = simulate.analyse_trace(fast.to_csv(), DEFAULT_PARAMS)
     assert bad["limit_violations"] >= 1
     assert any(v["kind"] == "velocity" and v["axis"] == "d1" for v in bad["violations"])
@@ -86,3 +91,25 @@ def test_a_small_recipe_runs_through_the_stack(tmp_path: Path) -> None:
         ("d1", "th1", "th2", "th3", "l1", "l2", "l3"),
         ("mm", "deg", "deg", "deg", "mm", "mm", "mm"), strict=True)}
     assert trace_path.read_text().startswith("t_s,")
+
+
+def test_trace_x_commanded_is_the_forward_kinematics_of_every_row() -> None:
+    # X commanded is computed in batch when the trace is read, from a wrist start per row
+    rec = TraceRecorder(DEFAULT_PARAMS)
+    q0 = np.array([0.6, 0.2, 1.0, 0.5, 0.060, 0.066, 0.0636])
+    rows = []
+    rec.measured(q0, forward_kinematics(q0), np.zeros(7), np.zeros(7), np.full(7, 5))
+    for k in range(8200):  # more than one CSV chunk and one block of rows
+        cmd = q0 + np.array([1e-4, 1e-3, -1e-3, 2e-3, 1e-5, -1e-5, 2e-5]) * (k % 450)
+        rows.append(cmd)
+        rec.add(k * 0.0005, cmd)
+        if k % 8 == 7:  # the controller's X commanded lags by up to one loop
+            rec.measured(cmd, forward_kinematics(cmd), np.zeros(7), np.zeros(7), np.full(7, 5))
+    header, table = trace_array(rec.to_csv())
+    expected = x_to_display(forward_kinematics(np.array(rows)))
+    cols = [i for i, name in enumerate(header) if "_cmd_" in name][7:]
+    assert header[cols[0]] == "x_cmd_mm" and len(cols) == 7
+    np.testing.assert_allclose(table[:, cols], expected, atol=1e-9)
+    np.testing.assert_allclose(rec.as_array()[:, cols], expected, atol=1e-9)
+    np.testing.assert_allclose(table[:, 1:8], joints_to_display(np.array(rows)), rtol=1e-15)
+    assert len(rec) == 8200 and (table[:, -7:] == 5).all()

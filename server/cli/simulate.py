@@ -4,8 +4,8 @@
 2. An embedded Zenoh router on a free loopback port (multicast scouting off), the controller
    process (``agebot controller --virtual-time``, with a scratch store) and seven
    ``agebot drive --virtual-time`` processes started at the recipe's start joints; with
-   ``--inproc-drives`` the seven drive models run in this process instead (one Zenoh session,
-   the same drive code and bus).
+   ``--inproc-drives`` the seven drive models run inside the controller's process instead
+   (``agebot controller --inproc-drives``: the same drive code, called directly, no drive bus).
 3. Through the Python client (``server/client.py``): take control, enable, record the trace
    (``trace/record``), upload and run the recipe, wait for its end (a progress bar on stderr),
    stop recording, fetch the 2 kHz trace.
@@ -55,7 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--trace", default=None, metavar="CSV", help="write the 2 kHz trace")
     parser.add_argument("--report", default=None, metavar="JSON", help="write the run report")
     parser.add_argument("--inproc-drives", action="store_true",
-                        help="run the seven drive models in this process")
+                        help="run the seven drive models in the controller's process")
     parser.add_argument("--port", type=int, default=0, help="router port (default: a free one)")
     parser.add_argument("--timeout", type=float, default=1800.0,
                         help="wall-time limit of the run [s]")
@@ -85,8 +85,6 @@ class Cell:
         self.data_dir = data_dir
         self.router: Any = None
         self.children: list[subprocess.Popen[bytes]] = []
-        self.drive_session: Any = None
-        self.drives: list[Any] = []
 
     def _argv(self, command: str, *extra: str) -> list[str]:
         argv = [sys.executable, "-m", "server.cli", command, "--robot-id", ROBOT_ID,
@@ -104,36 +102,19 @@ class Cell:
         extra = ["--data-dir", str(self.data_dir)]
         if self.args.cell:
             extra += ["--cell", self.args.cell]
+        if self.args.inproc_drives:
+            extra += ["--inproc-drives", "--drive-positions",
+                      ",".join(repr(v) for v in self.start_mm_deg)]
         self.children.append(subprocess.Popen(self._argv("controller", *extra),
                                               stdin=subprocess.DEVNULL))
-        if self.args.inproc_drives:
-            self._start_inproc_drives()
-        else:
+        if not self.args.inproc_drives:
             for axis, pos in zip(AXIS_NAMES, self.start_mm_deg, strict=True):
                 self.children.append(subprocess.Popen(
                     self._argv("drive", "--axis", axis, "--position", repr(pos)),
                     stdin=subprocess.DEVNULL))
         return self
 
-    def _start_inproc_drives(self) -> None:
-        from server.bus.zenoh_session import open_session
-        from server.drives import process as drive_process
-
-        self.drive_session = open_session("client", connect=[self.endpoint])
-        for axis, pos in zip(AXIS_NAMES, self.start_mm_deg, strict=True):
-            argv = ["--axis", axis, "--robot-id", ROBOT_ID, "--virtual-time",
-                    "--position", repr(pos), "--connect", self.endpoint]
-            if self.args.config:
-                argv += ["--config", self.args.config]
-            ns = drive_process.build_parser().parse_args(argv)
-            params = drive_process.load_params(axis, ns.config)
-            self.drives.append(drive_process.DriveProcess(ns, params, self.drive_session))
-
     def __exit__(self, *exc: object) -> None:
-        for d in self.drives:
-            with contextlib.suppress(Exception):
-                d.stop.set()
-                d.close()
         for child in self.children:
             if child.poll() is None:
                 child.terminate()
@@ -144,10 +125,9 @@ class Cell:
             except subprocess.TimeoutExpired:
                 child.kill()
                 child.wait()
-        for session in (self.drive_session, self.router):
-            if session is not None:
-                with contextlib.suppress(Exception):
-                    session.close()
+        if self.router is not None:
+            with contextlib.suppress(Exception):
+                self.router.close()
 
 
 class Progress:

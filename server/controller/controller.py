@@ -21,10 +21,13 @@ interpolator and the state are only ever touched by one thread.
 
 from __future__ import annotations
 
+import logging
+import math
 import queue
 import threading
 import time
 import traceback
+import warnings
 from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future
@@ -49,10 +52,16 @@ from agebot_core.planning import Interpolator, InterpStatus, MotionProgram, comp
 from agebot_core.units import joints_to_display, x_to_display
 from server.bus import codecs
 from server.bus.realtime import make_loop_thread_realtime
-from server.controller.drive_link import DriveLink
+from server.controller.drive_link import DriveBus
 from server.controller.jog import Jog
 from server.controller.trace import TraceRecorder
 
+log = logging.getLogger("agebot.controller")
+
+DISPLAY_SCALE = joints_to_display(np.ones(7)).tolist()
+"""Per axis, display units (mm, deg) per SI unit (m, rad)."""
+LOOP_STATS_PERIOD_S = 1.0
+"""How often the state's loop statistics (wake-up lateness percentiles) are refreshed [s]."""
 DT = 0.0005
 """Interpolation cycle [s] (2 kHz)."""
 FRAME_SAMPLES_RT = 8
@@ -138,7 +147,7 @@ class Motion:
 class Controller:
     """Owns the interpolator and the drives' enable state; see the module docstring."""
 
-    def __init__(self, params: RobotParams, cell: Cell, link: DriveLink, *,
+    def __init__(self, params: RobotParams, cell: Cell, link: DriveBus, *,
                  virtual_time: bool = False,
                  on_event: Callable[[dict[str, Any]], None] | None = None,
                  robot_id: str = "agebot1") -> None:
@@ -186,8 +195,12 @@ class Controller:
         self._after_stop: CellState | None = None
         self._seq = 0
         self._snapshot_lock = threading.Lock()
+        self.snapshot_made = threading.Event()
+        """Set by the loop thread with every new snapshot (the publisher waits for it)."""
         self._snapshot: dict[str, Any] = {}
         self._wake_lateness: list[float] = []
+        self._loop_stats_at = -math.inf
+        self._jitter: dict[str, Any] = {}
         self._initialised = False
         self._snapshot_wall = 0.0
         self._observer_seeded = False
@@ -257,6 +270,7 @@ class Controller:
             payload = self.state_payload()
             with self._snapshot_lock:
                 self._snapshot = payload
+            self.snapshot_made.set()
 
     # -- events and alarms ------------------------------------------------------------------
     @property
@@ -282,6 +296,7 @@ class Controller:
             return
         alarm = Alarm(code, text, self.now, axis)
         self.alarms.append(alarm)
+        log.warning("alarm %s at t=%.4f s: %s", code, self.now, text)
         self.emit("alarm", **alarm.as_dict())
 
     # -- the loop ---------------------------------------------------------------------------
@@ -289,7 +304,11 @@ class Controller:
         """Take the commanded position from the drives' actuals once they answer."""
         if self.link.wait_until(lambda links: all(lk.actual is not None for lk in links), 2.0):
             self.cmd = np.array([lk.actual.position for lk in self.link.links])  # type: ignore[union-attr]
+            self._take_actuals()
         else:
+            silent = [lk.axis for lk in self.link.links if lk.actual is None]
+            log.warning("no actual from %s within 2 s of the start: the command is home until "
+                        "the drives report", " ".join(silent))
             self.cmd = np.array(self.p.home)
         self._sync_interp(self.cmd)
         self._initialised = True
@@ -377,6 +396,8 @@ class Controller:
     def _frame(self, n: int) -> int:
         """Compute and send ``n`` samples; returns the frame's seq."""
         samples = np.empty((n, 7, 3))
+        if self.trace is not None:  # the actuals taken in since the last frame
+            self._trace_measured()
         for k in range(n):
             self._cycle()
             samples[k, :, 0] = self.cmd
@@ -427,7 +448,7 @@ class Controller:
             if self._follow_up():
                 self.cmd = self.act.copy()
         if self.trace is not None:
-            self._trace_row()
+            self.trace.add(self.now, self.cmd)
 
     def _follow_up(self) -> bool:
         """Unpowered axes: the command follows the measured position (no jump at enable).
@@ -458,13 +479,15 @@ class Controller:
             return items[k][0], items[k][1], k
         return "", None, k
 
-    def _trace_row(self) -> None:
+    def _trace_measured(self) -> None:
+        """Hand the measured part of the next trace rows to the recorder (once per frame:
+        the actuals only change between frames)."""
         assert self.trace is not None
-        x_cmd = self._x_of(self.cmd)
-        ferr = np.array([lk.actual.following_error if lk.actual else 0.0
-                         for lk in self.link.links])
-        states = np.array([int(lk.actual.state) if lk.actual else -1 for lk in self.link.links])
-        self.trace.add(self.now, self.cmd, self.act, x_cmd, self.x_act, ferr, states)
+        links = self.link.links
+        self.trace.measured(
+            self.act, self.x_cmd, self.x_act,
+            [lk.actual.following_error if lk.actual else 0.0 for lk in links],
+            [int(lk.actual.state) if lk.actual else -1 for lk in links])
 
     def _x_of(self, theta: np.ndarray) -> np.ndarray:
         x, y, z, phi = sm_forward_xp(theta[0], theta[1], theta[2], theta[3], self.p, SCALAR)
@@ -477,10 +500,13 @@ class Controller:
     # -- supervision ------------------------------------------------------------------------
     def _supervise_real(self, now: float) -> None:
         since = max(self._stream_start, 0.0)
-        stale = [lk.axis for lk in self.link.links if lk.actual is not None and (
-            not lk.alive or now - max(lk.received, since) > ACTUAL_TIMEOUT_S)]
-        if stale:
-            self._drive_lost(stale, f"no actual for more than {ACTUAL_TIMEOUT_S * 1e3:.0f} ms")
+        gone = [lk.axis for lk in self.link.links if lk.actual is not None and not lk.alive]
+        if gone:
+            self._drive_lost(gone, "its liveliness token is gone (process or link lost)")
+        silent = [lk.axis for lk in self.link.links if lk.actual is not None and lk.alive
+                  and now - max(lk.received, since) > ACTUAL_TIMEOUT_S]
+        if silent:
+            self._drive_lost(silent, f"no actual for more than {ACTUAL_TIMEOUT_S * 1e3:.0f} ms")
         self._supervise_actuals()
         self._check_overload(now)
 
@@ -506,7 +532,9 @@ class Controller:
                 self._error_stop()
                 return
 
-    def _supervise_actuals(self) -> None:
+    def _take_actuals(self) -> None:
+        """Measured joints, X measured (with the wrist observer) and X commanded, from the
+        drives' last actuals."""
         links = self.link.links
         positions = []
         velocities = []
@@ -522,6 +550,12 @@ class Controller:
                                      SCALAR)
         self.x_act = np.array([x, y, z, phi, *wrist])
         self.x_cmd = self._x_of(self.cmd)
+
+    def _supervise_actuals(self) -> None:
+        """Take the actuals in, then stop the cell on a drive fault or a drive that left
+        Operation enabled."""
+        self._take_actuals()
+        links = self.link.links
         now = time.monotonic()
         for lk in links:
             a = lk.actual
@@ -869,19 +903,28 @@ class Controller:
 
     def cmd_record(self, on: bool) -> dict[str, Any]:
         if on:
-            self.trace = TraceRecorder()
+            self.trace = TraceRecorder(self.p)
+            self._trace_measured()
         elif self.trace is not None:
             self.last_trace, self.trace = self.trace, None
         return {"recording": self.trace is not None}
 
     def _loop_stats(self) -> dict[str, Any]:
-        """Wake-up lateness of the real-time loop [us] over the last wake-ups, and counters."""
-        late = np.array(self._wake_lateness[-5000:]) * 1e6
-        return {"samples": self.sample, "frames": self.frames,
+        """Wake-up lateness of the real-time loop [us] over the last wake-ups, and counters.
+
+        The percentiles are taken once per :data:`LOOP_STATS_PERIOD_S` (a sort of 5,000
+        values, about 0.5 ms, is too much for every 20 ms snapshot of the loop thread).
+        """
+        now = time.monotonic()
+        if now - self._loop_stats_at >= LOOP_STATS_PERIOD_S:
+            self._loop_stats_at = now
+            late = np.array(self._wake_lateness[-5000:]) * 1e6
+            self._jitter = {
                 "jitter_p50_us": float(np.percentile(late, 50)) if late.size else None,
                 "jitter_p99_us": float(np.percentile(late, 99)) if late.size else None,
                 "jitter_max_us": float(late.max()) if late.size else None,
                 "wakeups": int(late.size)}
+        return {"samples": self.sample, "frames": self.frames, **self._jitter}
 
     # -- state snapshot ---------------------------------------------------------------------
     def state_payload(self) -> dict[str, Any]:
@@ -890,11 +933,12 @@ class Controller:
         pose = tcp_pose(self.x_act, self.p)
         from scipy.spatial.transform import Rotation
 
-        rot = Rotation.from_matrix(pose[:3, :3]).as_euler("XYZ", degrees=True)
+        with warnings.catch_warnings():  # a gimbal lock is a valid display: gamma 0
+            warnings.simplefilter("ignore", UserWarning)
+            rot = Rotation.from_matrix(pose[:3, :3]).as_euler("XYZ", degrees=True)
         drives = []
-        for i, lk in enumerate(self.link.links):
+        for lk, scale in zip(self.link.links, DISPLAY_SCALE, strict=True):
             a = lk.actual
-            scale = float(joints_to_display(np.eye(7)[i])[i])
             drives.append({
                 "axis": lk.axis,
                 "alive": bool(lk.alive),

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import zenoh
@@ -17,6 +18,46 @@ ACTUAL_QUEUE = 4096
 """Actuals the channel holds between two polls (7 drives x 250 Hz: 4 ms brings about 7)."""
 POLL_PERIOD_S = 0.002
 """How often :meth:`DriveLink.wait_until` takes in actuals itself while it waits [s]."""
+
+
+class AxisView(Protocol):
+    """What the controller reads of one drive, whichever bus carries it."""
+
+    axis: str
+    actual: codecs.DriveActual | None
+    received: float
+    alive: bool
+
+    @property
+    def frame_seq(self) -> int: ...
+
+    def control_pending(self, now: float, within: float = 0.25) -> bool: ...
+
+
+class DriveBus(Protocol):
+    """The drive bus as the controller uses it: :class:`DriveLink` over Zenoh, or
+    :class:`~server.drives.inproc.InProcessDrives` (virtual time, in process)."""
+
+    index: dict[str, int]
+
+    @property
+    def links(self) -> Sequence[AxisView]: ...
+
+    def poll(self) -> int: ...
+
+    def send_frame(self, seq: int, first_sample: int, t_ns: int, samples: np.ndarray) -> None: ...
+
+    def send_control(self, controlword: int | None = None, axes: list[int] | None = None,
+                     injection: codecs.Injection = codecs.Injection.NONE, value: float = 0.0,
+                     clear: bool = False) -> int: ...
+
+    def wait_frame(self, seq: int, timeout: float) -> bool: ...
+
+    def wait_control(self, seq: int, axes: list[int] | None, timeout: float) -> bool: ...
+
+    def wait_until(self, predicate: Any, timeout: float) -> bool: ...
+
+    def close(self) -> None: ...
 
 
 @dataclass

@@ -11,6 +11,8 @@ import argparse
 import faulthandler
 import gc
 import json
+import logging
+import math
 import signal
 import sys
 import threading
@@ -20,7 +22,8 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from agebot_core.units import joints_to_display
+from agebot_core.params import RobotParams
+from agebot_core.units import joints_from_display, joints_to_display
 from server.api.service import ApiService
 from server.api.validate import ApiError
 from server.bus import keys
@@ -29,7 +32,8 @@ from server.bus.realtime import make_realtime, quiet_gc
 from server.bus.zenoh_session import open_session
 from server.cli.lifetime import watch_supervisor
 from server.controller.controller import STATE_PERIOD_S, Controller
-from server.controller.drive_link import DriveLink
+from server.controller.drive_link import DriveBus, DriveLink
+from server.drives.inproc import InProcessDrives
 from server.store import Store
 
 
@@ -43,6 +47,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--data-dir", default="data")
     parser.add_argument("--virtual-time", action="store_true")
     parser.add_argument("--secure", default=None)
+    parser.add_argument("--inproc-drives", action="store_true",
+                        help="virtual time only: the seven drive models in this process, "
+                        "called directly instead of over the Zenoh drive bus")
+    parser.add_argument("--drive-positions", default=None, metavar="J1,...,J7",
+                        help="with --inproc-drives: the drives' start joints [mm, deg] "
+                        "(default: home)")
     return parser
 
 
@@ -68,7 +78,11 @@ class ControllerProcess:
                          detail={"interrupted_runs": interrupted})
         self._events = self.session.declare_publisher(keys.events_key(args.robot_id))
         self._state_pub = self.session.declare_publisher(keys.state_key(args.robot_id))
-        self.link = DriveLink(self.session, args.robot_id, lockstep=args.virtual_time)
+        self.link: DriveBus
+        if args.inproc_drives:
+            self.link = InProcessDrives(_raw, positions=self._drive_positions(params))
+        else:
+            self.link = DriveLink(self.session, args.robot_id, lockstep=args.virtual_time)
         self.controller = Controller(params, cell, self.link, virtual_time=args.virtual_time,
                                      on_event=self.publish_event, robot_id=args.robot_id)
         self.api = ApiService(self.session, args.robot_id, self.controller, self.store, params,
@@ -77,6 +91,18 @@ class ControllerProcess:
         self._token = self.session.liveliness().declare_token(
             keys.controller_alive_key(args.robot_id))
         self.stop_event = threading.Event()
+
+    def _drive_positions(self, params: RobotParams) -> list[float]:
+        """``--drive-positions`` [SI], or home."""
+        if not self.args.virtual_time:
+            raise ValueError("--inproc-drives needs --virtual-time")
+        if self.args.drive_positions is None:
+            return list(params.home)
+        values = [float(v) for v in self.args.drive_positions.split(",")]
+        if len(values) != 7 or not all(math.isfinite(v) for v in values):
+            raise ValueError(f"--drive-positions = {self.args.drive_positions!r}: "
+                             "expected 7 finite numbers [mm, deg]")
+        return [float(v) for v in joints_from_display(values)]
 
     def _recipes(self, params: Any, cell: Any) -> Any:
         from server.api.recipes import RecipeService
@@ -113,7 +139,13 @@ class ControllerProcess:
         quiet_gc()
         sys.setswitchinterval(0.001)  # a planning API thread yields the GIL to the loop often
         self.controller.start()
-        while not self.stop_event.wait(STATE_PERIOD_S):
+        made = self.controller.snapshot_made
+        while not self.stop_event.is_set():
+            # each snapshot is published as soon as the loop made it (a timer of its own
+            # would add up to one period to the state's age); without one, the last is sent
+            # again every period, so that watchers still see a cell whose loop stalled
+            made.wait(STATE_PERIOD_S)
+            made.clear()
             state = self.controller.latest_state()
             if state:
                 state["control"] = {"holder": self.api.lease.holder()}
@@ -136,6 +168,8 @@ class ControllerProcess:
 def main(argv: list[str]) -> int:
     """Entry point of ``agebot controller``."""
     args = build_parser().parse_args(argv)
+    logging.basicConfig(stream=sys.stderr, level=logging.WARNING,  # alarms, to serve's log
+                        format="agebot controller %(message)s")
     try:
         process = ControllerProcess(args)
     except (ValueError, OSError, zenoh.ZError) as exc:

@@ -4,12 +4,16 @@ from __future__ import annotations
 
 import io
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TextIO
 
 import numpy as np
 
-from agebot_core.params import AXIS_NAMES, X_NAMES
+from agebot_core.kinematics import pm_forward_codes
+from agebot_core.kinematics._xp import ARRAY
+from agebot_core.kinematics.sm import sm_forward_xp
+from agebot_core.params import AXIS_NAMES, DEFAULT_PARAMS, X_NAMES, RobotParams
 from agebot_core.units import joint_unit, joints_to_display, x_to_display, x_unit
 
 CSV_CHUNK_ROWS = 200
@@ -29,30 +33,92 @@ def trace_columns() -> list[str]:
     return cols
 
 
-class TraceRecorder:
-    """Collects one row per 0.5 ms cycle in SI and writes CSV in mm/deg."""
+BLOCK_ROWS = 8192
+"""Rows per preallocated block of the recorder (about 2.8 MB)."""
 
-    def __init__(self, max_rows: int = 2_000_000) -> None:
+
+class TraceRecorder:
+    """Collects one row per 0.5 ms cycle in SI and writes CSV in mm/deg.
+
+    The measured part of a row (joints, X measured, following errors, drive states) changes
+    only when actuals come in: :meth:`measured` keeps it, and :meth:`add` (every cycle) writes
+    the time and the commanded joints beside it into a preallocated block. X commanded is not
+    computed in the 2 kHz cycle either: a row keeps a start for the wrist's Newton iteration
+    (the controller's last X commanded, at most one loop old), and the forward kinematics of
+    every row runs in batch when the trace is read.
+    """
+
+    def __init__(self, params: RobotParams = DEFAULT_PARAMS, max_rows: int = 2_000_000) -> None:
+        self.params = params
         self.max_rows = max_rows
-        self._rows: list[np.ndarray] = []
+        self._blocks: list[np.ndarray] = []
+        self._rows = 0
+        self._measured = np.zeros(len(trace_columns()))
+        self._measured[36:43] = -1.0
         self.dropped = 0
 
     def __len__(self) -> int:
-        return len(self._rows)
+        return self._rows
 
-    def add(self, t: float, cmd: np.ndarray, act: np.ndarray, x_cmd: np.ndarray,
-            x_act: np.ndarray, ferr: np.ndarray, states: np.ndarray) -> None:
-        """One cycle: joints [m, rad], X [m, rad], following errors [m, rad], CiA 402 states."""
-        if len(self._rows) >= self.max_rows:
+    def measured(self, act: np.ndarray, wrist_hint: np.ndarray, x_act: np.ndarray,
+                 ferr: Sequence[float] | np.ndarray, states: Sequence[int] | np.ndarray) -> None:
+        """The measured part of the next rows: joints [m, rad], a start of the wrist FK of the
+        commanded joints (``[alpha, beta, gamma]`` or a whole X [rad]: its last three values),
+        X measured [m, rad], following errors [m, rad], CiA 402 states (-1: no actual)."""
+        m = self._measured
+        m[8:15] = act
+        m[19:22] = np.asarray(wrist_hint, dtype=float)[-3:]
+        m[22:29] = x_act
+        m[29:36] = ferr
+        m[36:43] = states
+
+    def add(self, t: float, cmd: np.ndarray) -> None:
+        """One cycle: time [s] and commanded joints [m, rad], beside the last measured part."""
+        n = self._rows
+        if n >= self.max_rows:
             self.dropped += 1
             return
-        self._rows.append(np.concatenate([[t], cmd, act, x_cmd, x_act, ferr, states]))
+        k = n % BLOCK_ROWS
+        if k == 0:
+            self._blocks.append(np.empty((BLOCK_ROWS, self._measured.shape[0])))
+        row = self._blocks[-1][k]
+        row[:] = self._measured
+        row[0] = t
+        row[1:8] = cmd
+        self._rows = n + 1
+
+    def _raw(self, start: int = 0, stop: int | None = None) -> np.ndarray:
+        """Rows ``start:stop`` in SI, X commanded still empty (a copy)."""
+        stop = self._rows if stop is None else min(stop, self._rows)
+        if stop <= start:
+            return np.zeros((0, self._measured.shape[0]))
+        parts = []
+        for b in range(start // BLOCK_ROWS, (stop - 1) // BLOCK_ROWS + 1):
+            lo = max(start - b * BLOCK_ROWS, 0)
+            hi = min(stop - b * BLOCK_ROWS, BLOCK_ROWS)
+            parts.append(self._blocks[b][lo:hi])
+        return np.concatenate(parts)
 
     def as_array(self) -> np.ndarray:
         """Rows in display units (mm, deg), shape (n, columns)."""
-        if not self._rows:
-            return np.zeros((0, len(trace_columns())))
-        return _to_display(np.array(self._rows))
+        return _to_display(self._with_x_cmd(self._raw()))
+
+    def _with_x_cmd(self, raw: np.ndarray) -> np.ndarray:
+        """Fill the X commanded columns of ``raw`` (SI rows) from their commanded joints.
+
+        Where the wrist's Newton does not converge (never on a planned path), the row keeps
+        its start, as the controller's own X commanded would.
+        """
+        if raw.shape[0] == 0:
+            return raw
+        cmd = raw[:, 1:8]
+        x, y, z, phi = sm_forward_xp(cmd[:, 0], cmd[:, 1], cmd[:, 2], cmd[:, 3], self.params,
+                                     ARRAY)
+        hint = raw[:, 19:22]
+        result = pm_forward_codes(cmd[:, 4:7], self.params, x0=hint)
+        ok = (np.asarray(result.status) == 0)[:, None]
+        raw[:, 15:22] = np.column_stack([x, y, z, phi, np.where(ok, result.x_p, hint)])
+        return raw
 
     def to_csv(self) -> str:
         """The trace as CSV text (17 significant digits: every float round-trips)."""
@@ -70,8 +136,8 @@ class TraceRecorder:
         columns = trace_columns()
         out.write(",".join(columns) + "\n")
         fmt = ",".join(["%.17g"] * 36 + ["%d"] * (len(columns) - 36))
-        for start in range(0, len(self._rows), CSV_CHUNK_ROWS):
-            chunk = _to_display(np.array(self._rows[start:start + CSV_CHUNK_ROWS]))
+        for start in range(0, self._rows, CSV_CHUNK_ROWS):
+            chunk = _to_display(self._with_x_cmd(self._raw(start, start + CSV_CHUNK_ROWS)))
             np.savetxt(out, chunk, fmt=fmt)
             time.sleep(0)  # let the loop thread take the GIL
 

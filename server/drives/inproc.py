@@ -3,9 +3,11 @@
 :class:`InProcessDrives` takes the place of the controller's Zenoh drive link when the cell
 is simulated in one process (``recipe_rtf_inproc``, tests): it has the same duck-typed
 interface (``links``, ``index``, ``axes``, ``send_frame``, ``send_control``, ``wait_frame``,
-``wait_until``, ``poll``, ``close``) and answers every frame and control message at once, exactly as
-the drive processes do in ``--virtual-time`` (same :class:`~server.drives.drive.Drive`, same
-actuals, bit for bit), without Zenoh in between.
+``wait_control``, ``wait_until``, ``poll``, ``close``) and answers every frame and control
+message at once, exactly as the drive processes do in ``--virtual-time`` (same
+:class:`~server.drives.drive.Drive`, same actuals, bit for bit), without Zenoh in between.
+``agebot controller --virtual-time --inproc-drives`` (``agebot simulate --inproc-drives``)
+runs the cell this way.
 """
 
 from __future__ import annotations
@@ -44,6 +46,16 @@ class LocalLink:
     """Monotonic time the last actual was produced [s]."""
     alive: bool = True
     decode_errors: int = 0
+
+    @property
+    def frame_seq(self) -> int:
+        """Seq of the last frame this drive answered (-1 before the first)."""
+        a = self.actual
+        return a.seq if a is not None and a.reason == ActualReason.FRAME else -1
+
+    def control_pending(self, now: float, within: float = 0.25) -> bool:
+        """Never: an in-process drive applies a control message before the call returns."""
+        return False
 
 
 class InProcessDrives:
@@ -134,6 +146,13 @@ class InProcessDrives:
         """Every drive has answered frame ``seq`` (always true once sent)."""
         return all(lk.actual is not None and lk.actual.seq == seq
                    and lk.actual.reason == ActualReason.FRAME for lk in self.links)
+
+    def wait_control(self, seq: int, axes: list[int] | None, timeout: float) -> bool:
+        """``axes`` have applied control message ``seq`` (always, once sent)."""
+        chosen = range(len(self.links)) if axes is None else axes
+        return all(self.links[i].actual is not None
+                   and self.links[i].actual.control_seq == seq  # type: ignore[union-attr]
+                   for i in chosen if self.links[i].alive)
 
     def wait_until(self, predicate: Callable[[list[LocalLink]], bool], timeout: float) -> bool:
         """``predicate(links)`` now (nothing changes while waiting in virtual time)."""

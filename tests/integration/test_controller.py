@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import hashlib
-import io
 import os
 import signal
 import time
 
 import numpy as np
 import pytest
-from cellproc import Cell, operating, running_cell, wait_for
+from cellproc import Cell, operating, running_cell, trace_array, wait_for
 
 from agebot_core.params import DEFAULT_PARAMS as P
 from agebot_core.units import joints_to_display
@@ -27,11 +26,6 @@ def cell(tmp_path_factory: pytest.TempPathFactory):
 @pytest.fixture()
 def robot(cell: Cell):
     yield from operating(cell, "pytest-ctl")
-
-
-def trace_array(csv_text: str) -> tuple[list[str], np.ndarray]:
-    header = csv_text.splitlines()[0].split(",")
-    return header, np.loadtxt(io.StringIO(csv_text), delimiter=",", skiprows=1)
 
 
 def test_ptp_tracks_and_observer_matches_at_standstill(robot: Agebot) -> None:
@@ -69,7 +63,7 @@ def test_killed_drive_stops_the_others_within_limits_and_reset_recovers(
     _header, rows = trace_array(robot.trace_csv())
     alarms = robot.state()["alarms"]
     lost = [a for a in alarms if a["code"] == "drive_lost" and a["axis"] == "th2"]
-    assert lost, alarms
+    assert lost and "liveliness token is gone" in lost[0]["text"], alarms
     t_detect = lost[0]["t"]
     # a killed drive is seen within 100 ms (its link closes; no 10 s lease), plus the age
     # of the snapshot read before the kill
