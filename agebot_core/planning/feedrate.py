@@ -155,7 +155,7 @@ class RangeMin:
     """Sparse table for minimum queries over index ranges of a fixed array."""
 
     def __init__(self, values: np.ndarray) -> None:
-        v = np.asarray(values, dtype=float)
+        v = np.ascontiguousarray(values, dtype=float)
         levels = [v]
         k = 1
         while 2 * k <= v.size:
@@ -163,7 +163,8 @@ class RangeMin:
             levels.append(np.minimum(prev[:-k], prev[k:]))
             k *= 2
         self.levels = levels
-        self.lists = [lv.tolist() for lv in levels]
+        # scalar reads through memoryviews: Python floats as fast as from lists, no copies
+        self.lists = [lv.data for lv in levels]
 
     def query(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
         """min(values[i..j]) elementwise, inclusive, for index arrays with i <= j."""
@@ -181,8 +182,8 @@ class RangeMin:
         """min(values[i..j]) for scalar indices, i <= j."""
         k = (j - i + 1).bit_length() - 1
         lv = self.lists[k]
-        a = lv[i]
-        b = lv[j - (1 << k) + 1]
+        a: float = lv[i]
+        b: float = lv[j - (1 << k) + 1]
         return a if a < b else b
 
 
@@ -226,13 +227,12 @@ def speed_for_distance(d: np.ndarray | float, w: np.ndarray | float,
     """
     d = np.maximum(np.asarray(d, dtype=float), 0.0)
     w = np.maximum(np.asarray(w, dtype=float), 0.0)
-    sj = np.sqrt(j_max)
-    q = d * sj
-    # short brake: x^3 + 2 w x = d sqrt(J) with x = sqrt(dv); Newton from an upper bound
-    x = np.minimum(np.cbrt(q), np.where(w > 0, q / np.maximum(2.0 * w, 1e-300), np.inf))
-    for _ in range(8):
-        f = x * x * x + 2.0 * w * x - q
-        x = x - f / (3.0 * x * x + 2.0 * w + 1e-300)
+    # short brake: x^3 + 2 w x = d sqrt(J) with x = sqrt(dv); Cardano's real root, written as
+    # q / (u^2 + p/3 + (p/3)^2 / u^2) (free of cancellation)
+    q = d * np.sqrt(j_max)
+    p3 = (2.0 / 3.0) * w
+    u2 = np.cbrt(0.5 * q + np.sqrt(0.25 * q * q + p3 * p3 * p3)) ** 2
+    x = q / np.maximum(u2 + p3 + p3 * p3 / np.maximum(u2, 1e-300), 1e-300)
     dv_short = x * x
     a2 = 0.5 / a_max
     b2 = w / a_max + 0.5 * a_max / j_max
@@ -251,29 +251,16 @@ def stop_distance(v: float, a_max: float, j_max: float) -> float:
     return v * math.sqrt(v / j_max)
 
 
-def _brake_direct(ue: np.ndarray, acc: np.ndarray, jerk: np.ndarray, h: float) -> np.ndarray:
-    n1 = ue.size
-    brake = ue.copy()
-    reach = stop_distance(float(ue.max()), float(acc.min()), float(jerk.min()))
-    width = int(min(n1 - 1, math.ceil(reach / h) + 2))
-    a_w = acc.copy()
-    j_w = jerk.copy()
-    for k in range(1, width + 1):
-        m = n1 - k
-        a_w = np.minimum(a_w[:m], acc[k:])
-        j_w = np.minimum(j_w[:m], jerk[k:])
-        brake[:m] = np.minimum(brake[:m], speed_for_distance(k * h, ue[k:], a_w, j_w))
-    return brake
+def _brake_pass(ue: np.ndarray, acc: np.ndarray, jerk: np.ndarray, h: float,
+                b0: np.ndarray | None = None) -> np.ndarray:
+    """One pass over the node pairs ``i < k`` of a grid with step ``h``.
 
-
-def _brake_chain(ue: np.ndarray, acc: np.ndarray, jerk: np.ndarray, h: float,
-                 b0: np.ndarray) -> np.ndarray:
-    """Raise a valid envelope ``b0`` by chaining brakes.
-
-    From node i a brake may end at any node k ahead at ``b0[k]`` with zero acceleration (from
-    where ``b0``'s own brake goes on), if it honours every ``U`` up to k with the lowest limits
-    up to k only. So a slow stretch with low limits (a tight corner) costs its own low limits
-    only once the feed is in it, not over the whole brake towards it.
+    Without ``b0``: the direct envelope, the highest speed at node i from which a brake (with
+    the lowest A and J between i and k) reaches every ``ue[k]`` by node k. With ``b0`` (a valid
+    envelope): ``b0`` raised by chaining, as a brake may also end at any node k ahead at
+    ``b0[k]`` with zero acceleration (from where ``b0``'s own brake goes on), if it honours
+    every ``ue`` up to k with the lowest limits up to k only. So a slow stretch with low limits
+    (a tight corner) costs its own low limits only once the feed is in it.
     """
     n1 = ue.size
     reach = stop_distance(float(ue.max()), float(acc.min()), float(jerk.min()))
@@ -281,19 +268,20 @@ def _brake_chain(ue: np.ndarray, acc: np.ndarray, jerk: np.ndarray, h: float,
     a_w = acc.copy()
     j_w = jerk.copy()
     pref = ue.copy()
-    best = b0.copy()
+    best = None if b0 is None else b0.copy()
     for k in range(1, width + 1):
         m = n1 - k
         a_w = np.minimum(a_w[:m], acc[k:])
         j_w = np.minimum(j_w[:m], jerk[k:])
         pref[:m] = np.minimum(pref[:m], speed_for_distance(k * h, ue[k:], a_w, j_w))
-        cand = np.minimum(pref[:m], speed_for_distance(k * h, b0[k:], a_w, j_w))
-        best[:m] = np.maximum(best[:m], cand)
-    return best
+        if best is not None and b0 is not None:
+            cand = np.minimum(pref[:m], speed_for_distance(k * h, b0[k:], a_w, j_w))
+            best[:m] = np.maximum(best[:m], cand)
+    return pref if best is None else best
 
 
 CHAIN_PASSES = 2
-"""Chaining passes of :func:`_brake_chain` over the look-ahead envelope [-]."""
+"""Chaining passes of :func:`_brake_pass` over the look-ahead envelope [-]."""
 
 
 def brake_envelope(u_lim: np.ndarray, acc: np.ndarray, jerk: np.ndarray, ds: float,
@@ -304,7 +292,7 @@ def brake_envelope(u_lim: np.ndarray, acc: np.ndarray, jerk: np.ndarray, ds: flo
     For every pair of nodes ``i < c`` the brake from node i must reach ``U(c)`` by node c with
     the lowest acceleration and jerk limits between them, and ``v_end`` at the last node. The
     speed limits are handled on a grid ``coarse`` times coarser with cell minima (then refined
-    conservatively); the end exactly. ``chain`` passes of :func:`_brake_chain` then raise it
+    conservatively); the end exactly. ``chain`` passes of :func:`_brake_pass` then raise it
     where a brake may end in front of a slow stretch with lower limits.
     """
     n1 = u_lim.size
@@ -314,9 +302,9 @@ def brake_envelope(u_lim: np.ndarray, acc: np.ndarray, jerk: np.ndarray, ds: flo
     dist = (n1 - 1 - np.arange(n1)) * ds
     end = speed_for_distance(dist, min(v_end, float(u_lim[-1])), a_suf, j_suf)
     if coarse <= 1 or n1 < 8 * coarse:
-        b_f = _brake_direct(u_lim.copy(), acc, jerk, ds)
+        b_f = _brake_pass(u_lim, acc, jerk, ds)
         for _ in range(chain):
-            b_f = _brake_chain(u_lim, acc, jerk, ds, b_f)
+            b_f = _brake_pass(u_lim, acc, jerk, ds, b_f)
         return np.minimum(b_f, end)
     nc = (n1 - 1 + coarse - 1) // coarse
     pad = nc * coarse + 1 - n1
@@ -331,9 +319,9 @@ def brake_envelope(u_lim: np.ndarray, acc: np.ndarray, jerk: np.ndarray, ds: flo
     # limits of a coarse interval: the lower of its two cells
     lim_a = np.minimum(cells_a, np.r_[cells_a[1:], cells_a[-1]])
     lim_j = np.minimum(cells_j, np.r_[cells_j[1:], cells_j[-1]])
-    b_c = _brake_direct(cells_u, lim_a, lim_j, coarse * ds)
+    b_c = _brake_pass(cells_u, lim_a, lim_j, coarse * ds)
     for _ in range(chain):
-        b_c = _brake_chain(cells_u, lim_a, lim_j, coarse * ds, b_c)
+        b_c = _brake_pass(cells_u, lim_a, lim_j, coarse * ds, b_c)
     # refine: from fine node i, reach the next coarse node's envelope by it, under the cell's U
     i = np.arange(n1)
     c_next = np.minimum((i + coarse - 1) // coarse, nc)
