@@ -6,32 +6,37 @@ in one batch (keeping the start's elbow branch) and takes the derivatives of X, 
 TCP position at the nodes by differences over 20 µm. Every joint and the TCP arc length sigma
 are "coordinates" y(s) with y', y'', y''' known per node; their rates are
 ``y' v``, ``y'' v^2 + y' a`` and ``y''' v^3 + 3 y'' v a + y' j`` for the path speed v,
-acceleration a and jerk j. The plan gives the path constant-per-node limits:
+acceleration a and jerk j. The room the axes leave the path's own a and j shrinks with v, so
+the plan gives the path speed-dependent limits:
 
-- ``acc_lim`` A(s) and ``jerk_lim`` J(s): a share of every coordinate's acceleration and jerk
-  limit (``A |y'| <= share * a_max``), lowered in tight turns where the speed-dependent terms
-  need the room, and walked backwards so that the acceleration can always come down in time;
-  the share with the shortest estimated time is kept;
-- ``vel_lim`` U(s): the highest speed at which, with ``|a| <= A`` and ``|j| <= J``, every
-  coordinate stays within its velocity, acceleration and jerk limits (``y'' v^2`` and
-  ``y''' v^3 + 3 y'' v A`` take the rest), plus the programmed TCP speed, the TCP normal
-  acceleration and the turning rate;
+- ``vel_lim`` U(s): the highest speed at which every coordinate keeps its velocity limit and
+  still leaves the path a ``reserve`` share of its acceleration and jerk at rest (to speed up,
+  brake and follow the curvature there), plus the programmed TCP speed, the TCP normal
+  acceleration and the turning rate. By bisection per node, as the room only shrinks with v;
+- speed levels ``level_speed`` w_l (fractions of the highest U): per level, A_l(s) and
+  J_l(s), the path acceleration and jerk every coordinate allows at every speed up to
+  ``min(w_l, U(s))`` (``|y''| w^2 + |y'| A <= a_max``, ``|y'''| w^3 + 3 |y''| w A + |y'| J <=
+  j_max``, A no longer than ``ramp_time`` ramps of J). A_l is walked backwards so that the
+  acceleration can always come down in time at the lowest J a ramp meets. The top level's
+  limits (valid at every speed up to U) are ``acc_lim`` A(s) and ``jerk_lim`` J(s);
 - ``brake`` B(s): the look-ahead envelope. From ``(s, v <= B(s), a = 0)`` a time-optimal
-  jerk-limited brake (with the lowest A and J on its way) reaches every U ahead in time and
-  stops at the end. It is exact for that brake model (closed-form brake distances, on a
-  4x coarser grid with cell minima, refined conservatively; the end exactly). Brakes are then
-  chained: one may end at any node ahead at that node's B with zero acceleration, so a slow
-  stretch with low limits (a tight corner) costs its low A and J only once the feed is in it;
-- ``level_acc``: per speed level w, the path acceleration every coordinate allows at speeds
-  up to w. At low speed the speed-dependent terms need little room, so the feed may speed up
-  harder than A(s) while the ramp of its acceleration to zero keeps it under the level.
+  jerk-limited brake of some level l (its speeds under w_l, the lowest A_l and J_l on its way)
+  reaches every U ahead in time and stops at the end. It is exact for that brake model
+  (closed-form brake distances, on a 4x coarser grid with cell minima, refined conservatively;
+  the end exactly). Brakes are then chained: one may end at any node ahead at that node's B
+  with zero acceleration, whatever level B has there, so a slow stretch with low limits (a
+  tight corner) costs its low A and J only once the feed is in it;
+- the reserve is the one of ``FeedMargins.reserves`` whose feed is fastest (simulated on a
+  2 ms cycle).
 
 Run time (:class:`FeedrateGenerator`, once per 0.5 ms cycle): a 1-DoF ruckig velocity step
-towards ``override * U(s)`` (0 for a stop) is taken if the state it leads to is *safe*: ramping
-its acceleration to zero (or ending its deceleration at once) lands under B and U, never
-needs the path to run backwards, and an acceleration above A(s) stays within its speed level.
-Otherwise the largest constant jerk that keeps the state safe is found by bisection. Near the
-end a 1-DoF ruckig position move lands exactly on ``(length, 0, 0)``. Override, pause and stop
+towards ``override * U(s)`` (0 for a stop) is taken if the state it leads to is *safe*: it keeps
+the acceleration limit of the lowest speed level that holds up to the top speed of its ramp to
+zero acceleration (at that level's jerk limit), and that ramp lands under B and U and never
+needs the path to run backwards; a braking state is also safe when it lies on a brake from an
+``a = 0`` state under B. Otherwise the largest constant jerk that keeps the state safe is found
+by bisection, and when none is, the feed brakes with the limits of its speed. Near the end a
+1-DoF ruckig position move lands exactly on ``(length, 0, 0)``. Override, pause and stop
 therefore act at any cycle, jerk-limited, and never push an axis past a limit. A feed that
 stays far below its wanted speed for seconds (a stall, never expected) raises a
 :class:`PlanningError` instead of creeping on without end.
@@ -41,7 +46,7 @@ from __future__ import annotations
 
 import bisect
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import IntEnum
 from functools import cached_property
 
@@ -85,13 +90,17 @@ class FeedMargins:
 
     safety: float = 0.99
     """Fraction of every limit the plan may use [-]."""
-    shares: tuple[float, ...] = (0.97, 0.9, 0.8, 0.7, 0.6, 0.5, 0.35, 0.2)
-    """Shares of each axis's acceleration and jerk tried for the path's own acceleration and
-    jerk; the rest is left to the speed-dependent terms (theta'' v^2, theta''' v^3). The share
-    with the shortest estimated time is kept [-]."""
-    corner_speed: float = 0.8
-    """Where a larger path acceleration would cost more speed than this fraction of the best
-    speed limit (tight curves), the acceleration limit is lowered [-]."""
+    levels: tuple[float, ...] = (0.15, 0.3, 0.45, 0.58, 0.7, 0.8, 0.88, 0.94, 1.0)
+    """Speed levels as rising fractions of the highest U, the last 1: each has its own path
+    acceleration and jerk limits, valid at every speed up to it (the axes' speed-dependent
+    terms y'' v^2 and y''' v^3 leave the path more room at lower speed) [-]."""
+    ramp_time: float = 1.6
+    """Longest ramp of the path acceleration from zero to its limit, in units of the axes'
+    own (a_max / j_max along the path): a higher acceleration limit is not worth a lower
+    jerk limit beyond it [-]."""
+    reserves: tuple[float, ...] = (0.12, 0.2, 0.3)
+    """Shares of the path's acceleration and jerk at rest still free at U(s) (to speed up,
+    brake and follow the curvature there); the one whose feed is fastest is kept [-]."""
 
 
 DEFAULT_MARGINS = FeedMargins()
@@ -283,65 +292,82 @@ def _brake_pass(ue: np.ndarray, acc: np.ndarray, jerk: np.ndarray, h: float,
 CHAIN_PASSES = 2
 """Chaining passes of :func:`_brake_pass` over the look-ahead envelope [-]."""
 
+Level = tuple[np.ndarray, np.ndarray, np.ndarray]
+"""A speed level of the feed: ``(U_l, A_l, J_l)`` per node, the speed band and the path
+acceleration and jerk limits valid at every speed up to ``U_l``."""
+
 
 def brake_envelope(u_lim: np.ndarray, acc: np.ndarray, jerk: np.ndarray, ds: float,
                    v_end: float = 0.0, coarse: int = 4, chain: int = CHAIN_PASSES
                    ) -> np.ndarray:
+    """B(s) of one speed level (see :func:`level_brake_envelope`)."""
+    return level_brake_envelope([(u_lim, acc, jerk)], ds, v_end, coarse, chain)
+
+
+def level_brake_envelope(levels: list[Level], ds: float, v_end: float = 0.0, coarse: int = 4,
+                         chain: int = CHAIN_PASSES) -> np.ndarray:
     """B(s): highest speed at zero acceleration that can still honour U ahead and the end.
 
-    For every pair of nodes ``i < c`` the brake from node i must reach ``U(c)`` by node c with
-    the lowest acceleration and jerk limits between them, and ``v_end`` at the last node. The
-    speed limits are handled on a grid ``coarse`` times coarser with cell minima (then refined
-    conservatively); the end exactly. ``chain`` passes of :func:`_brake_pass` then raise it
-    where a brake may end in front of a slow stretch with lower limits.
+    Each level l brakes with its own limits ``A_l``, ``J_l`` and must keep under its band
+    ``U_l``; B is the highest over the levels. For every pair of nodes ``i < c`` the brake from
+    node i must reach ``U_l(c)`` by node c with the lowest acceleration and jerk limits between
+    them, and ``v_end`` at the last node. The speed limits are handled on a grid ``coarse``
+    times coarser with cell minima (then refined conservatively); the end exactly. ``chain``
+    passes of :func:`_brake_pass` then raise it where a brake of any level may end in front of
+    a slow stretch (on the envelope of any level there).
     """
-    n1 = u_lim.size
-    # the end: exact, with the lowest limits from each node to the end
-    a_suf = np.minimum.accumulate(acc[::-1])[::-1]
-    j_suf = np.minimum.accumulate(jerk[::-1])[::-1]
+    n1 = levels[0][0].size
     dist = (n1 - 1 - np.arange(n1)) * ds
-    end = speed_for_distance(dist, min(v_end, float(u_lim[-1])), a_suf, j_suf)
+    ends = []
+    for u_l, a_l, j_l in levels:
+        # the end: exact, with the lowest limits from each node to the end
+        a_suf = np.minimum.accumulate(a_l[::-1])[::-1]
+        j_suf = np.minimum.accumulate(j_l[::-1])[::-1]
+        ends.append(speed_for_distance(dist, min(v_end, float(u_l[-1])), a_suf, j_suf))
     if coarse <= 1 or n1 < 8 * coarse:
-        b_f = _brake_pass(u_lim, acc, jerk, ds)
+        direct = [np.minimum(_brake_pass(u_l, a_l, j_l, ds), e)
+                  for (u_l, a_l, j_l), e in zip(levels, ends, strict=True)]
+        b_f = np.maximum.reduce(direct)
         for _ in range(chain):
-            b_f = _brake_pass(u_lim, acc, jerk, ds, b_f)
-        return np.minimum(b_f, end)
+            b_f = np.maximum.reduce([b_f] + [
+                np.minimum(_brake_pass(u_l, a_l, j_l, ds, b_f), e)
+                for (u_l, a_l, j_l), e in zip(levels, ends, strict=True)])
+        return b_f
     nc = (n1 - 1 + coarse - 1) // coarse
     pad = nc * coarse + 1 - n1
-    up = np.r_[u_lim, np.full(pad, u_lim[-1])]
-    ap = np.r_[acc, np.full(pad, acc[-1])]
-    jp = np.r_[jerk, np.full(pad, jerk[-1])]
-    # coarse node c (fine node c * coarse) stands for the cell of fine nodes
-    # (c - 1) * coarse + 1 .. c * coarse, whose lowest U is put at its start
-    cells_u = np.r_[up[0], up[1:].reshape(nc, coarse).min(axis=1)]
-    cells_a = np.r_[ap[0], ap[1:].reshape(nc, coarse).min(axis=1)]
-    cells_j = np.r_[jp[0], jp[1:].reshape(nc, coarse).min(axis=1)]
-    # limits of a coarse interval: the lower of its two cells
-    lim_a = np.minimum(cells_a, np.r_[cells_a[1:], cells_a[-1]])
-    lim_j = np.minimum(cells_j, np.r_[cells_j[1:], cells_j[-1]])
-    b_c = _brake_pass(cells_u, lim_a, lim_j, coarse * ds)
+    cells = []
+    for u_l, a_l, j_l in levels:
+        up = np.r_[u_l, np.full(pad, u_l[-1])]
+        ap = np.r_[a_l, np.full(pad, a_l[-1])]
+        jp = np.r_[j_l, np.full(pad, j_l[-1])]
+        # coarse node c (fine node c * coarse) stands for the cell of fine nodes
+        # (c - 1) * coarse + 1 .. c * coarse, whose lowest U is put at its start
+        cells_u = np.r_[up[0], up[1:].reshape(nc, coarse).min(axis=1)]
+        cells_a = np.r_[ap[0], ap[1:].reshape(nc, coarse).min(axis=1)]
+        cells_j = np.r_[jp[0], jp[1:].reshape(nc, coarse).min(axis=1)]
+        # limits of a coarse interval: the lower of its two cells
+        lim_a = np.minimum(cells_a, np.r_[cells_a[1:], cells_a[-1]])
+        lim_j = np.minimum(cells_j, np.r_[cells_j[1:], cells_j[-1]])
+        cells.append((cells_u, cells_a, cells_j, lim_a, lim_j))
+    h = coarse * ds
+    # the coarse brakes also stop at the end (so that a chained brake may end anywhere)
+    targets = [np.r_[cu[:-1], min(float(cu[-1]), v_end)] for cu, _, _, _, _ in cells]
+    b_c = np.maximum.reduce([_brake_pass(tu, c[3], c[4], h)
+                             for tu, c in zip(targets, cells, strict=True)])
     for _ in range(chain):
-        b_c = _brake_pass(cells_u, lim_a, lim_j, coarse * ds, b_c)
+        b_c = np.maximum.reduce([b_c] + [_brake_pass(tu, c[3], c[4], h, b_c)
+                                         for tu, c in zip(targets, cells, strict=True)])
     # refine: from fine node i, reach the next coarse node's envelope by it, under the cell's U
     i = np.arange(n1)
     c_next = np.minimum((i + coarse - 1) // coarse, nc)
     d = (c_next * coarse - i) * ds
-    brake = np.minimum.reduce([u_lim, cells_u[c_next], end,
-                               speed_for_distance(d, b_c[c_next], cells_a[c_next],
-                                                  cells_j[c_next])])
+    brake = np.maximum.reduce([
+        np.minimum.reduce([u_l, cu[c_next], e,
+                           speed_for_distance(d, b_c[c_next], ca[c_next], cj[c_next])])
+        for (u_l, _, _), (cu, ca, cj, _, _), e in zip(levels, cells, ends, strict=True)])
     on_node = c_next * coarse == i
     brake[on_node] = np.minimum(brake[on_node], b_c[c_next[on_node]])
     return brake
-
-
-def _cubic_speed(a3: np.ndarray, b: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """Positive root v of ``a3 v^3 + b v = r`` (a3, b >= 0, r > 0), elementwise."""
-    v = np.minimum(np.cbrt(r / np.maximum(a3, 1e-300)), r / np.maximum(b, 1e-300))
-    v = np.minimum(v, _BIG)
-    for _ in range(30):
-        f = a3 * v * v * v + b * v - r
-        v = v - f / (3.0 * a3 * v * v + b + 1e-300)
-    return np.maximum(v, 0.0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -374,13 +400,14 @@ class PathTable:
     min_jerk: RangeMin
     nominal_time: float
     """Estimated duration at 100 % override from rest [s]."""
-    speed_levels: tuple[float, ...] = ()
-    """Path speeds [m/s], rising, of the tables in ``level_acc``."""
-    level_acc: tuple[list[float], ...] = ()
-    """Per speed level: the path acceleration [m/s^2] every coordinate allows at any speed up
-    to that level (with ``|j| <= J``), the lowest over the stretch a ramp of the acceleration
-    to zero covers from each node on, never below A(s). The feed may speed up harder than A(s)
-    at low speed with it; one list per level, (n + 1,)."""
+    level_speed: tuple[float, ...] = (_BIG,)
+    """Speed levels of the feed [m/s], rising, the last one unbounded. Level l holds at speeds
+    up to ``level_speed[l]`` (and U(s)); the top level's limits are A(s) and J(s)."""
+    level_acc: tuple[RangeMin, ...] = ()
+    """Path acceleration limit [m/s^2] of each level below the top one (at lower speed the
+    axes leave the path more acceleration)."""
+    level_jerk: tuple[RangeMin, ...] = ()
+    """Path jerk limit [m/s^3] of each level below the top one."""
 
     @property
     def nodes(self) -> int:
@@ -536,67 +563,28 @@ def _turn_refused(path: GeometricPath, s: float, radius: float, allowed: float) 
         f"{allowed * 1e3:.3f} mm: {path.turn_hint(s)}")
 
 
-def _time_estimate(brake: np.ndarray, acc: np.ndarray, jerk: np.ndarray, ds: float,
-                   v_start: float) -> float:
-    """Duration [s] of the forward acceleration pass under the envelope, plus jerk ramps."""
+def _time_estimate(brake: np.ndarray, speeds: tuple[float, ...], accs: list[np.ndarray],
+                   ds: float, v_start: float) -> float:
+    """Duration [s] of the forward acceleration pass under the envelope, each node's
+    acceleration that of the level of its speed (no jerk ramps)."""
     n1 = brake.size
-    two_a_ds = (2.0 * acc * ds).tolist()
+    k_top = len(speeds) - 1
+    two_a_ds = [(2.0 * a * ds).tolist() for a in accs]
     bl = (brake**2).tolist()
     fl = [0.0] * n1
     cur = v_start * v_start
     for i in range(n1):
         if i:
-            cur = cur + two_a_ds[i - 1]
+            v = math.sqrt(cur)
+            lv = 0
+            while lv < k_top and v > speeds[lv]:
+                lv += 1
+            cur = cur + two_a_ds[lv][i - 1]
         if cur > bl[i]:
             cur = bl[i]
         fl[i] = cur
-    v = np.sqrt(np.asarray(fl))
-    cell = np.minimum(2.0 * ds / np.maximum(v[1:] + v[:-1], 1e-12),
-                      2.0 * np.sqrt(2.0 * ds / acc[:-1]))
-    return float(np.sum(cell) + np.median(acc / jerk))
-
-
-SPEED_LEVELS = 12
-"""Number of speed levels with their own acceleration limits (see ``PathTable.level_acc``)."""
-
-
-def _level_accelerations(u_lim: np.ndarray, acc: np.ndarray, jerk: np.ndarray, a1: np.ndarray,
-                         a2: np.ndarray, a3: np.ndarray, am: np.ndarray, jm: np.ndarray,
-                         ds: float) -> tuple[tuple[float, ...], tuple[list[float], ...]]:
-    """Acceleration limits of the path at speed levels (for :attr:`PathTable.level_acc`).
-
-    At a speed ``v <= w`` a path acceleration ``a`` keeps coordinate k within its limits if
-    ``|y'| a + |y''| w^2 <= a_max`` and ``|y'''| w^3 + 3 |y''| w a + |y'| J <= j_max``: the
-    speed-dependent terms need less room at low speed, so the path may speed up harder there.
-    Each level's values are the lowest within 2 nodes behind and over the stretch a ramp of
-    the acceleration to zero (with the lowest J) covers at that speed; never below A(s).
-    """
-    n1 = u_lim.size
-    top = float(u_lim.max())
-
-    def widen(y: np.ndarray) -> np.ndarray:
-        return np.maximum.reduce([y, np.r_[y[1:], y[-1:]], np.r_[y[:1], y[:-1]],
-                                  np.r_[y[2:], y[-2:]], np.r_[y[:2], y[:-2]]])
-
-    b1, b2 = widen(a1), widen(a2)
-    j_lo = float(jerk.min())
-    idx = np.arange(n1)
-    levels: list[float] = []
-    out: list[list[float]] = []
-    for k in range(1, SPEED_LEVELS + 1):
-        w = top * k / SPEED_LEVELS
-        room_j = jm[None, :] - b1 * jerk[:, None] - a3 * w**3
-        lim_a = np.where(b1 > 1e-12, (am[None, :] - b2 * w * w) / np.maximum(b1, 1e-12), _BIG)
-        lim_j = np.where(b2 * w > 1e-12, room_j / np.maximum(3.0 * b2 * w, 1e-12), _BIG)
-        lim_j = np.where(room_j > 0.0, lim_j, 0.0)
-        lim = np.clip(np.minimum(lim_a, lim_j).min(axis=1), 0.0, 50.0)
-        lim = np.maximum(lim, acc)
-        reach = 1.5 * w * float(lim.max()) / j_lo + 2 * ds
-        width = int(min(n1 - 1, math.ceil(reach / ds) + 2))
-        lim = RangeMin(lim).query(np.maximum(idx - 2, 0), np.minimum(idx + width, n1 - 1))
-        levels.append(w)
-        out.append(np.maximum(lim, acc).tolist())
-    return tuple(levels), tuple(out)
+    v_n = np.sqrt(np.asarray(fl))
+    return float(np.sum(2.0 * ds / np.maximum(v_n[1:] + v_n[:-1], 1e-12)))
 
 
 def build_table(path: GeometricPath, p: RobotParams = DEFAULT_PARAMS, elbow: int = 1,
@@ -708,75 +696,112 @@ def build_table(path: GeometricPath, p: RobotParams = DEFAULT_PARAMS, elbow: int
     j_top = RangeMin(j_top).query(np.maximum(idx - top_window, 0),
                                   np.minimum(idx + top_window, n))
 
-    def speed_limit(acc: np.ndarray, jerk: np.ndarray) -> np.ndarray:
-        room_a = np.maximum(am[None, :] - a1 * acc[:, None], 0.0)
-        room_j = np.maximum(jm[None, :] - a1 * jerk[:, None], 0.0)
-        u = np.minimum.reduce([
-            u_base,
-            np.sqrt(safe_div(room_a, a2)).min(axis=1),
-            _cubic_speed(a3, 3.0 * a2 * acc[:, None], np.maximum(room_j, 1e-12)).min(axis=1),
-        ])
-        # hold between nodes and over a cycle's travel
-        u = np.minimum.reduce([u, np.r_[u[1:], u[-1]], np.r_[u[0], u[:-1]],
-                               np.r_[u[2:], u[-2:]], np.r_[u[:2], u[:-2]]])
-        return np.maximum(u, 1e-4)
+    def bound(num: np.ndarray, den: np.ndarray) -> np.ndarray:
+        # the largest x with den * x <= num per coordinate (den >= 0), the lowest of them
+        free = np.where(num >= 0.0, _BIG, -_BIG)
+        return np.where(den > tiny, num / np.maximum(den, tiny), free).min(axis=1)
 
-    def limits(alpha: float, eta: float) -> tuple[float, tuple[np.ndarray, ...]]:
-        # where the speed-dependent terms need the room (tight curves), give the path less
-        # acceleration and jerk: at most what keeps the speed limit near its best there
-        acc = alpha * a_top
-        jerk = eta * j_top
-        u_best = speed_limit(0.05 * acc, 0.05 * jerk)
-        cap = 0.05 * np.ones(n + 1)
-        for frac in (0.08, 0.12, 0.18, 0.25, 0.35, 0.5, 0.7, 1.0):
-            keep = speed_limit(frac * acc, frac * jerk) >= m.corner_speed * u_best
-            cap = np.where(keep, frac, cap)
-        cap = RangeMin(cap).query(np.maximum(idx - 2, 0), np.minimum(idx + 2, n))
-        acc = acc * cap
-        jerk = jerk * cap
-        u = speed_limit(acc, jerk)
-        # the acceleration must come down before a lower limit; it changes by at least
-        # J ds / U per node, so walk backwards
-        acc_l = acc.tolist()
-        step = (jerk * ds / u).tolist()
-        for i in range(n - 1, -1, -1):
-            lim = acc_l[i + 1] + step[i]
-            if lim < acc_l[i]:
-                acc_l[i] = lim
-        acc_f = np.asarray(acc_l)
-        acc_f = np.minimum(acc_f, np.r_[acc_f[0], acc_f[:-1]])
-        brake = brake_envelope(u, acc_f, jerk, ds, v_end)
-        return _time_estimate(brake, acc_f, jerk, ds, v_start), (u, acc_f, jerk, brake)
+    ramp_time = m.ramp_time * a_top / j_top
 
-    # the shares of the axis limits given to the path's own acceleration and jerk (the rest is
-    # left to the speed-dependent terms): the pair with the shortest estimated time
-    best: tuple[float, tuple[np.ndarray, ...]] | None = None
-    best_share = m.shares[0]
-    for share in m.shares:
-        est, arrays = limits(share, share)
+    def acc_at(w: np.ndarray, j_keep: np.ndarray) -> np.ndarray:
+        # the path acceleration every coordinate allows at every speed up to w (|y''| w^2 +
+        # |y'| A <= a_max), leaving at least j_keep and A / ramp_time of path jerk
+        # (|y'''| w^3 + 3 |y''| w A + |y'| j <= j_max); at most a_top
+        w2 = w[:, None]
+        room_a = bound(am[None, :] - a2 * w2 * w2, a1)
+        room_j = bound(jm[None, :] - a3 * w2**3 - a1 * j_keep[:, None], 3.0 * a2 * w2)
+        room_r = bound(jm[None, :] - a3 * w2**3,
+                       3.0 * a2 * w2 + a1 / ramp_time[:, None])
+        return np.minimum.reduce([room_a, room_j, room_r, a_top])
+
+    def jerk_at(w: np.ndarray, acc: np.ndarray) -> np.ndarray:
+        # the path jerk every coordinate allows at speeds up to w and |a| <= acc
+        w2 = w[:, None]
+        return np.minimum(bound(jm[None, :] - a3 * w2**3 - 3.0 * a2 * w2 * acc[:, None], a1),
+                          j_top)
+
+    def hold(y: np.ndarray) -> np.ndarray:
+        # between nodes and over a cycle's travel: the lowest within 2 nodes
+        return np.minimum.reduce([y, np.r_[y[1:], y[-1]], np.r_[y[0], y[:-1]],
+                                  np.r_[y[2:], y[-2:]], np.r_[y[:2], y[:-2]]])
+
+    def limits(reserve: float) -> tuple[float, tuple[np.ndarray, list[Level], np.ndarray]]:
+        # U: the highest speed at which the path keeps ``reserve`` of its acceleration and jerk
+        # at rest (a_top, j_top) to speed up, brake and follow the curvature; by bisection, as
+        # the room only shrinks with the speed
+        j_keep = reserve * j_top
+        lo = np.zeros(n + 1)
+        hi = u_base.copy()
+        ok = acc_at(hi, j_keep) >= reserve * a_top
+        lo[ok] = hi[ok]
+        for _ in range(36):
+            mid = 0.5 * (lo + hi)
+            good = acc_at(mid, j_keep) >= reserve * a_top
+            lo = np.where(good, mid, lo)
+            hi = np.where(good, hi, mid)
+        u = np.maximum(hold(lo), 1e-4)
+        u_top = float(u.max())
+        levels: list[Level] = []
+        for frac in m.levels:
+            w = np.minimum(frac * u_top, u)
+            acc = np.maximum(hold(acc_at(w, j_keep)), 1e-6)
+            jerk = np.maximum(hold(jerk_at(w, acc)), 1e-4)
+            # the acceleration must come down before a lower limit; it changes by at least
+            # J ds / w per node, so walk backwards (J: the lowest a ramp from the node may
+            # meet, as the feed ramps with the lowest jerk limit on the ramp's way)
+            reach = np.ceil(np.minimum(w * acc / jerk / ds, n)).astype(int) + 2
+            j_ramp = RangeMin(jerk).query(idx, np.minimum(idx + reach, n))
+            acc_l = acc.tolist()
+            step = (j_ramp * ds / w).tolist()
+            for i in range(n - 1, -1, -1):
+                lim = acc_l[i + 1] + step[i]
+                if lim < acc_l[i]:
+                    acc_l[i] = lim
+            acc_f = np.asarray(acc_l)
+            acc_f = np.minimum(acc_f, np.r_[acc_f[0], acc_f[:-1]])
+            levels.append((w, acc_f, jerk))
+        brake = level_brake_envelope(levels, ds, v_end)
+        speeds = tuple(frac * u_top for frac in m.levels)
+        est = _time_estimate(brake, speeds, [lv[1] for lv in levels], ds, v_start)
+        return est + float(np.median(levels[0][1] / levels[0][2])), (u, levels, brake)
+
+    # the reserve at U: the one whose feed (simulated on a coarse cycle) is fastest
+    x_coef = quintic_coefficients(x, x1, x2, ds)
+    q_coef = quintic_coefficients(q, q1, q2, ds)
+
+    def table_of(nominal: float, u_lim: np.ndarray, levels: list[Level],
+                 brake: np.ndarray) -> PathTable:
+        _, acc_f, jerk_f = levels[-1]
+        return PathTable(
+            length=length, ds=ds, elbow=elbow, x_coef=x_coef, q_coef=q_coef,
+            x_nodes=x, q_nodes=q,
+            vel_lim=u_lim, acc_lim=acc_f, jerk_lim=jerk_f, brake=brake,
+            min_vel=RangeMin(u_lim), min_acc=RangeMin(acc_f), min_jerk=RangeMin(jerk_f),
+            nominal_time=nominal,
+            level_speed=(*(frac * float(u_lim.max()) for frac in m.levels[:-1]), _BIG),
+            level_acc=tuple(RangeMin(lv[1]) for lv in levels[:-1]),
+            level_jerk=tuple(RangeMin(lv[2]) for lv in levels[:-1]),
+        )
+
+    best: tuple[float, PathTable] | None = None
+    guess: tuple[float, PathTable] | None = None  # by the estimate, if every feed stalls
+    for reserve in m.reserves:
+        est, (u_lim, levels, brake) = limits(reserve)
+        table = table_of(est, u_lim, levels, brake)
+        if guess is None or est < guess[0]:
+            guess = (est, table)
+        if len(m.reserves) > 1:
+            try:
+                est = _feed_time(table, SELECT_DT, v_start, 10.0 * est + 10.0)
+            except PlanningError:  # a stall (never expected): the cycle will report it
+                continue
         if best is None or est < best[0]:
-            best, best_share = (est, arrays), share
-    assert best is not None
-    for eta in (0.5 * best_share, min(0.97, 1.6 * best_share)):
-        est, arrays = limits(best_share, eta)
-        if est < best[0]:
-            best = (est, arrays)
-    nominal, (u_lim, acc_f, jerk_f, brake) = best
-    levels, level_acc = _level_accelerations(u_lim, acc_f, jerk_f, a1, a2, a3, am, jm, ds)
-
-    table = PathTable(
-        length=length, ds=ds, elbow=elbow,
-        x_coef=quintic_coefficients(x, x1, x2, ds),
-        q_coef=quintic_coefficients(q, q1, q2, ds),
-        x_nodes=x, q_nodes=q,
-        vel_lim=u_lim, acc_lim=acc_f, jerk_lim=jerk_f, brake=brake,
-        min_vel=RangeMin(u_lim), min_acc=RangeMin(acc_f), min_jerk=RangeMin(jerk_f),
-        nominal_time=nominal, speed_levels=levels, level_acc=level_acc,
-    )
+            best = (est, table)
+    assert guess is not None
+    nominal, table = best if best is not None else guess
+    table = replace(table, nominal_time=nominal)
     _ = table.lists
     return table
-
-
 # ---------------------------------------------------------------------------------------------
 # run time
 
@@ -841,10 +866,10 @@ class FeedrateGenerator:
         self._slow = 0
         self._stall_cycles = max(1, int(STALL_TIME / dt))
         self._min_vel = table.min_vel.query1
-        self._min_jerk = table.min_jerk.query1
-        self._min_acc = table.min_acc.query1
-        self._levels = list(table.speed_levels)
-        self._level_acc = table.level_acc
+        self._speeds = list(table.level_speed)
+        self._top = len(self._speeds) - 1
+        self._acc_q = [rm.query1 for rm in table.level_acc] + [table.min_acc.query1]
+        self._jerk_q = [rm.query1 for rm in table.level_jerk] + [table.min_jerk.query1]
 
     # -- helpers -------------------------------------------------------------------------------
 
@@ -852,66 +877,105 @@ class FeedrateGenerator:
         i = int(s * self._inv_ds + 0.5)
         return 0 if i < 0 else (self._n if i > self._n else i)
 
-    def _ramp_jerk(self, s: float, v: float, a: float, jerk: float) -> float:
-        """Lowest jerk limit over the stretch a ramp of ``a`` to zero covers from ``s``."""
+    def _ramp(self, s: float, v: float, a: float
+              ) -> tuple[int, float, float, float, int] | None:
+        """The lowest speed level whose limits hold for ``(s, v, a)`` and for the ramp of the
+        acceleration to zero from it (at that level's jerk limit, the lowest on its way).
+
+        With ``a >= 0`` the speed rises to the ramp's end, with ``a < 0`` it only falls. Returns
+        ``(level, jerk, s0, v0, i)``: the ramp ends at ``(s0, v0, 0)``, i is the node of s;
+        None when the speed is above U on the ramp's way.
+        """
         n = self._n
         inv = self._inv_ds
+        speeds = self._speeds
         i = int(s * inv)
         i = 0 if i < 0 else (n if i > n else i)
+        # the cells this cycle's travel touches (the tables already hold over 2 nodes); not
+        # more, so that the stretch of a ramp the feed follows never grows ahead of its end
+        i1 = int((s + v * self.dt) * inv) + 1
+        i1 = n if i1 > n else (i + 1 if i1 <= i else i1)
+        lv = bisect.bisect_left(speeds, v * (1.0 - 1e-9))
         aa = a if a >= 0.0 else -a
-        for _ in range(2):
+        for _ in range(4):
+            jerk = self._jerk_q[lv](i, i1)
             t = aa / jerk
-            reach = (v + aa * t) * t if a >= 0.0 else v * t
-            i0 = int((s + reach) * inv) + 2
-            i0 = n if i0 > n else i0
-            jerk = self._min_jerk(i, i0)
-        return jerk
-
-    def _safe(self, s: float, v: float, a: float, jerk: float) -> bool:
+            if a >= 0.0:
+                v0 = v + 0.5 * a * t
+                s0 = s + v * t + 0.5 * a * t * t - jerk * t * t * t / 6.0
+                top = v0
+            else:
+                v0 = v + 0.5 * a * t
+                s0 = s + v * t + 0.5 * a * t * t + jerk * t * t * t / 6.0
+                top = v
+            i0 = int(s0 * inv) + 1
+            i0 = n if i0 > n else (i1 if i0 < i1 else i0)
+            lv0 = bisect.bisect_left(speeds, top * (1.0 - 1e-9))
+            if lv0 <= lv and i0 <= i1:
+                if top > self._min_vel(i, i0) * (1.0 + 1e-9):
+                    return None
+                return lv, jerk, s0, v0, i
+            lv = lv0 if lv0 > lv else lv
+            i1 = i0 if i0 > i1 else i1
+        return None
+    def _safe(self, s: float, v: float, a: float) -> bool:
         """Can the state ``(s, v, a)`` still honour the envelope (B, U, no reversal)?
 
         With ``a >= 0`` the acceleration is ramped to zero first; the point reached must be
         under B and U must hold on the way. With ``a < 0`` the deceleration is ended at once:
-        the speed then reached must be >= 0 and under B there. The ramps use the lowest jerk
-        limit on their way (``jerk`` is the local one, a first guess of the way's length).
+        the speed then reached must be >= 0 and under B there. The acceleration and the ramps
+        keep to the limits of the lowest speed level that holds on the ramp's way.
         """
-        n = self._n
-        aa = a if a >= 0.0 else -a
-        jerk = self._ramp_jerk(s, v, a, jerk)
-        t = aa / jerk
-        if a >= 0.0:
-            v0 = v + 0.5 * a * t
-            s0 = s + v * t + 0.5 * a * t * t - jerk * t * t * t / 6.0
-            top = v0
-        else:
-            v0 = v + 0.5 * a * t
-            if v0 < -1e-12:
-                return False
-            s0 = s + v * t + 0.5 * a * t * t + jerk * t * t * t / 6.0
-            top = v
-        i = int(s * self._inv_ds)
-        i0 = int(s0 * self._inv_ds) + 1
-        i = 0 if i < 0 else (n if i > n else i)
-        i0 = n if i0 > n else i0
-        if top > self._min_vel(i, i0) * (1.0 + 1e-9):
+        ramp = self._ramp(s, v, a)
+        if ramp is None:
             return False
-        if aa > self._min_acc(i, i + 2 if i + 2 < n else n) * (1.0 + 1e-9):
-            # above A(s): only while the speed stays under a level that allows it
-            lv = bisect.bisect_left(self._levels, top)
-            if lv >= len(self._levels) or aa > self._level_acc[lv][i] * (1.0 + 1e-9):
-                return False
+        lv, _, s0, v0, i = ramp
+        n = self._n
+        if v0 < -1e-12:
+            return False
+        aa = a if a >= 0.0 else -a
+        if aa > self._acc_q[lv](i, i + 2 if i + 2 < n else n) * (1.0 + 1e-9):
+            return False
         if s0 >= self._len:
-            return s0 <= self._len + 1e-9 and v0 <= self._b[n] + 1e-9
-        j = int(s0 * self._inv_ds)
+            if s0 <= self._len + 1e-9 and v0 <= self._b[n] + 1e-9:
+                return True
+        else:
+            j = int(s0 * self._inv_ds)
+            b = self._b[j]
+            if j < n and self._b[j + 1] < b:
+                b = self._b[j + 1]
+            if v0 <= b + 1e-9:
+                return True
+        if a >= 0.0:
+            return False
+        # braking: on the brake from an a = 0 state under B whose first jerk ramp led here
+        # (the brake that B promises from there goes on from this state)
+        jerk = ramp[1]
+        t = -a / jerk
+        vv = v + 0.5 * a * a / jerk
+        ss = s - vv * t + jerk * t * t * t / 6.0
+        if ss < 0.0:
+            return False
+        lv_v = bisect.bisect_left(self._speeds, vv * (1.0 - 1e-9))
+        if lv_v > lv:
+            return False
+        j = int(ss * self._inv_ds)
         b = self._b[j]
         if j < n and self._b[j + 1] < b:
             b = self._b[j + 1]
-        return v0 <= b + 1e-9
+        return vv <= b + 1e-9
+
+    def _end_level(self, v: float) -> int:
+        """Speed level of ``v``."""
+        lv = bisect.bisect_left(self._speeds, v * (1.0 - 1e-9))
+        return lv if lv < self._top else self._top
 
     def _try_final(self, i: int) -> bool:
         """Plan the exact landing on the end; True when it stays under U."""
-        table = self.table
         n = self._n
+        u_rest = self._min_vel(i, n)
+        v_max = max(min(u_rest * self.override, max(self.v, 0.01)), 1e-6)
+        lv = self._end_level(max(self.v, v_max))
         inp = InputParameter(1)
         inp.current_position = [self.s]
         inp.current_velocity = [self.v]
@@ -919,10 +983,9 @@ class FeedrateGenerator:
         inp.target_position = [self._len]
         inp.target_velocity = [0.0]
         inp.target_acceleration = [0.0]
-        inp.max_velocity = [max(min(table.min_vel.query1(i, n) * self.override,
-                                    max(self.v, 0.01)), 1e-6)]
-        inp.max_acceleration = [table.min_acc.query1(i, n)]
-        inp.max_jerk = [table.min_jerk.query1(i, n)]
+        inp.max_velocity = [v_max]
+        inp.max_acceleration = [self._acc_q[lv](i, n)]
+        inp.max_jerk = [self._jerk_q[lv](i, n)]
         inp.duration_discretization = DurationDiscretization.Discrete
         traj = Trajectory(1)
         try:
@@ -986,23 +1049,16 @@ class FeedrateGenerator:
         lo = int(s * self._inv_ds)
         lo = 0 if lo < 0 else (n if lo > n else lo)
         hi = lo + 2 if lo + 2 < n else n
-        # the limits of the cells this cycle and the next ramp may touch
-        acc = self.table.min_acc.query1(lo, hi)
-        jerk = self._ramp_jerk(s, v, a, self._min_jerk(lo, hi))
-        acc_run = acc
-        if not self.stopping and self._levels:
-            # speeding up at low speed may use more than A(s) (PathTable.level_acc): the most
-            # a level allows from which the ramp to zero keeps the speed under that level
-            ap = a if a > 0.0 else 0.0
-            for lv in range(bisect.bisect_left(self._levels, v + 0.5 * ap * ap / jerk),
-                            len(self._levels)):
-                room = self._levels[lv] - v
-                cand = self._level_acc[lv][lo]
-                cap = math.sqrt(2.0 * jerk * room) if room > 0.0 else 0.0
-                if cap < cand:
-                    cand = cap
-                if cand > acc_run:
-                    acc_run = cand
+        # the limits of the cells this cycle and the next ramp may touch, of the lowest speed
+        # level that holds for this state and its ramp
+        ramp = self._ramp(s, v, a)
+        if ramp is not None:
+            lv, jerk = ramp[0], ramp[1]
+        else:  # above U or B: brake with the limits of the speed now
+            lv = bisect.bisect_left(self._speeds, v * (1.0 + 1e-6))
+            lv = lv if lv < self._top else self._top
+            jerk = self._jerk_q[lv](lo, hi)
+        acc_run = self._acc_q[lv](lo, hi)
         target = 0.0
         if not self.stopping:
             u = self._u[i]
@@ -1013,9 +1069,14 @@ class FeedrateGenerator:
                 ap = a if a > 0.0 else 0.0
                 v0 = v + 0.5 * ap * ap / jerk
                 remaining = self._len - s - v * ap / jerk
-                a_e = self.table.min_acc.query1(i, n)
-                j_e = self.table.min_jerk.query1(i, n)
-                if remaining <= 0.002 or stop_distance(v0, a_e, j_e) >= 0.98 * remaining - 1e-7:
+                lv_e = self._end_level(v0)
+                a_e = self._acc_q[lv_e](i, n)
+                j_e = self._jerk_q[lv_e](i, n)
+                # (not in a level much weaker than the lowest: the landing would brake far
+                # too early with its limits; the feed brakes along B down to a better level)
+                strong = lv_e == 0 or a_e >= 0.8 * self._acc_q[0](i, n)
+                if remaining <= 0.002 or (strong and stop_distance(v0, a_e, j_e)
+                                          >= 0.98 * remaining - 1e-7):
                     self._final_wait -= 1
                     if self._final_wait <= 0:
                         if self._try_final(i):
@@ -1056,7 +1117,7 @@ class FeedrateGenerator:
         if v1 < 0.0:
             v1 = 0.0
             s1 = max(s1, s)
-        if not self._safe(s1, v1, a1, jerk):
+        if not self._safe(s1, v1, a1):
             j_lo = min(max(-jerk, (-acc_run - a) / dt), jerk)
             s1, v1, a1 = self._largest_safe(s, v, a, j_lo, max(min((a1 - a) / dt, jerk), j_lo),
                                             jerk)
@@ -1088,23 +1149,25 @@ class FeedrateGenerator:
         def state(j: float) -> tuple[float, float, float]:
             return s + v * dt + a * dt2 + j * dt3, v + a * dt + j * dt2, a + j * dt
 
-        if self._safe(*state(j_lo), jerk):
+        if self._safe(*state(j_lo)):
             lo, hi = j_lo, j_hi
             for _ in range(10):
                 mid = 0.5 * (lo + hi)
-                if self._safe(*state(mid), jerk):
+                if self._safe(*state(mid)):
                     lo = mid
                 else:
                     hi = mid
         else:
+            # (with a little less than the jerk limit: the next cycles' may be lower)
+            jg = 0.97 * jerk
             lo = j_lo
             s1, v1, a1 = state(lo)
-            if a1 < 0.0 and v1 - 0.5 * a1 * a1 / jerk < 0.0:
+            if a1 < 0.0 and v1 - 0.5 * a1 * a1 / jg < 0.0:
                 lo, hi = j_lo, jerk
                 for _ in range(12):
                     mid = 0.5 * (lo + hi)
                     s1, v1, a1 = state(mid)
-                    if a1 < 0.0 and v1 - 0.5 * a1 * a1 / jerk < 0.0:
+                    if a1 < 0.0 and v1 - 0.5 * a1 * a1 / jg < 0.0:
                         lo = mid
                     else:
                         hi = mid
@@ -1119,6 +1182,21 @@ class FeedrateGenerator:
         frac = max(0.0, 1.0 - self.s / self._len)
         k = max(self.override, 1e-3)
         return self.table.nominal_time * frac / k
+
+
+SELECT_DT = 0.002
+"""Cycle [s] of the feed simulations that pick the reserve at U in :func:`build_table`."""
+
+
+def _feed_time(table: PathTable, dt: float, v0: float, max_time: float) -> float:
+    """Duration [s] of the feed at 100 % from ``(0, v0)`` (``max_time`` when longer)."""
+    gen = FeedrateGenerator(table, dt, 0.0, v0)
+    limit = int(max_time / dt)
+    k = 0
+    while gen.status != FeedStatus.DONE and k < limit:
+        gen.step()
+        k += 1
+    return k * dt
 
 
 def simulate(table: PathTable, dt: float = 0.0005, s0: float = 0.0, v0: float = 0.0,
