@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 ARGS   ?=
 
-.PHONY: run test bench lint clean
+.PHONY: run test bench lint clean chromium iproute2
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -25,6 +25,13 @@ chromium:
 		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; \
 	fi
 
+# iproute2's `ss -K` cuts one drive's TCP link in the fault tests (tests/integration/test_faults.py).
+iproute2:
+	@if ! command -v ss >/dev/null 2>&1; then \
+		echo "installing Debian's iproute2 (ss) for the link-cut fault test"; \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq iproute2; \
+	fi
+
 run: $(VENV)/.installed
 	$(VENV)/bin/agebot serve $(ARGS)
 
@@ -32,7 +39,7 @@ lint: $(VENV)/.installed-test
 	$(VENV)/bin/ruff check $(wildcard agebot_core server bench tests examples)
 	$(VENV)/bin/mypy
 
-test: $(VENV)/.installed-test chromium lint
+test: $(VENV)/.installed-test chromium iproute2 lint
 	$(PY) -m pytest -q $(ARGS)
 
 bench: $(VENV)/.installed-test
