@@ -253,18 +253,24 @@ class HmiApp:
         last_seq = -1
         last_gui = 0.0
         last_scene = 0.0
+        wait = GUI_PERIOD_S
         while not self._stop.is_set():
-            self._wake.wait(GUI_PERIOD_S)
+            self._wake.wait(wait)
             self._wake.clear()
             now = time.monotonic()
             seq, state = self.link.latest()
-            if state is not None and seq != last_seq and now - last_scene >= SCENE_MIN_PERIOD_S:
-                last_seq = seq
-                last_scene = now
-                try:
-                    self.scene.apply_state(state)
-                except Exception:
-                    log.exception("scene update failed")
+            wait = GUI_PERIOD_S
+            if state is not None and seq != last_seq:
+                early = SCENE_MIN_PERIOD_S - (now - last_scene)
+                if early > 0:  # too soon after the last pose: apply it when the period is up
+                    wait = early
+                else:
+                    last_seq = seq
+                    last_scene = now
+                    try:
+                        self.scene.apply_state(state)
+                    except Exception:
+                        log.exception("scene update failed")
             if now - last_gui >= GUI_PERIOD_S:
                 last_gui = now
                 connected = self.link.connected
