@@ -304,7 +304,6 @@ class Controller:
         """Take the commanded position from the drives' actuals once they answer."""
         if self.link.wait_until(lambda links: all(lk.actual is not None for lk in links), 2.0):
             self.cmd = np.array([lk.actual.position for lk in self.link.links])  # type: ignore[union-attr]
-            self._take_actuals()
         else:
             silent = [lk.axis for lk in self.link.links if lk.actual is None]
             log.warning("no actual from %s within 2 s of the start: the command is home until "
@@ -638,6 +637,10 @@ class Controller:
             future.set_exception(ControllerError(f"enable refused: drive(s) {' '.join(missing)} "
                                                  "not connected"))
             return future
+        # the measured joints now (in virtual time no frame may have run since the start);
+        # taken here, at a fixed point of the command sequence, so that virtual time stays
+        # deterministic
+        self._take_actuals()
         self.cmd = self.act.copy()
         self._sync_interp(self.cmd)
         self.elbow = elbow_of(self.cmd)
