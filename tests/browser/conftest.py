@@ -44,6 +44,18 @@ def free_port() -> int:
         return int(sock.getsockname()[1])
 
 
+def running_hmi(endpoint: str, robot_id: str) -> Iterator[Any]:
+    """The real HMI (:func:`server.hmi.app.start_hmi`) on a free port, against the cell at
+    ``endpoint``, for as long as the caller iterates (``yield from`` in a fixture)."""
+    from server.hmi.app import start_hmi
+
+    app = start_hmi(connect=endpoint, robot_id=robot_id, port=free_port())
+    try:
+        yield app
+    finally:
+        app.stop()
+
+
 def wait_for(predicate: Callable[[], Any], timeout: float = 10.0, period: float = 0.02,
              what: str | Callable[[], str] = "condition") -> Any:
     """Poll ``predicate`` until it returns a truthy value; fail the test after ``timeout``.

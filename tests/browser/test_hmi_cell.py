@@ -15,10 +15,10 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import HERE, choose, click, field, free_port, open_tab, wait_for
+from conftest import HERE, choose, click, field, open_tab, running_hmi, wait_for
 from forged_client import ForgedClient
 
-from server.hmi.app import HmiApp, start_hmi
+from server.hmi.app import HmiApp
 from server.hmi.devcell import DevCell
 
 ENGINEER = ("eng", "eng-secret-42")
@@ -50,11 +50,7 @@ def cell(data_dir: Path) -> Iterator[DevCell]:
 
 @pytest.fixture(scope="module")
 def hmi(cell: DevCell) -> Iterator[HmiApp]:
-    app = start_hmi(connect=cell.endpoint, robot_id=cell.robot_id, port=free_port())
-    try:
-        yield app
-    finally:
-        app.stop()
+    yield from running_hmi(cell.endpoint, cell.robot_id)
 
 
 @pytest.fixture(scope="module")

@@ -35,13 +35,13 @@ from typing import Any
 
 import pytest
 from cellproc import Cell, running_cell
-from conftest import HERE, free_port
+from conftest import HERE, running_hmi
 from forged_client import ForgedClient
 from hypothesis import HealthCheck, Phase, assume, given, settings
 from hypothesis import strategies as st
 
 from agebot_core.params import AXIS_NAMES
-from server.hmi.app import ClientUi, HmiApp, start_hmi
+from server.hmi.app import ClientUi, HmiApp
 from server.hmi.drives import FAULTS
 from server.hmi.jog import FRAMES, STEP_SIZES
 from server.hmi.recipes import MAX_UPLOAD_BYTES
@@ -78,11 +78,7 @@ def cell(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cell]:
 
 @pytest.fixture(scope="module")
 def hmi(cell: Cell) -> Iterator[HmiApp]:
-    app = start_hmi(connect=cell.endpoint, robot_id=cell.robot_id, port=free_port())
-    try:
-        yield app
-    finally:
-        app.stop()
+    yield from running_hmi(cell.endpoint, cell.robot_id)
 
 
 class Browser:
