@@ -57,6 +57,9 @@ from server.controller.jog import Jog
 from server.controller.trace import TraceRecorder
 
 log = logging.getLogger("agebot.controller")
+# the state's TCP angles at a gimbal lock are still a valid display (gamma 0): no warning
+# on every snapshot (a filter set once: catch_warnings in the loop thread is not thread-safe)
+warnings.filterwarnings("ignore", message="Gimbal lock detected", category=UserWarning)
 
 DISPLAY_SCALE = joints_to_display(np.ones(7)).tolist()
 """Per axis, display units (mm, deg) per SI unit (m, rad)."""
@@ -936,9 +939,7 @@ class Controller:
         pose = tcp_pose(self.x_act, self.p)
         from scipy.spatial.transform import Rotation
 
-        with warnings.catch_warnings():  # a gimbal lock is a valid display: gamma 0
-            warnings.simplefilter("ignore", UserWarning)
-            rot = Rotation.from_matrix(pose[:3, :3]).as_euler("XYZ", degrees=True)
+        rot = Rotation.from_matrix(pose[:3, :3]).as_euler("XYZ", degrees=True)
         drives = []
         for lk, scale in zip(self.link.links, DISPLAY_SCALE, strict=True):
             a = lk.actual
