@@ -191,6 +191,23 @@ def test_override_and_stop_never_breach_a_limit(case: tuple[object, object],
         assert np.abs(pos[-1] - inverse_kinematics(geo.end_x)).max() < 1e-9  # type: ignore
 
 
+def test_a_stop_whose_brake_ends_at_the_end_of_the_path_lands_on_it() -> None:
+    """A stop asked while speeding up on a short line: the fastest brake ends right at the end.
+
+    B holds on its grid only, so this brake ended 76 µm past the end, where the path stops
+    short: a 389 % acceleration spike on d1 (found by the property below in CI). The stop now
+    lands on the end exactly, in limits.
+    """
+    end = X0 + np.array([0.0, 0.0, 0.07, 0.0, 0.0, 0.0, 0.0])
+    ip = _start()
+    ip.load([Lin(tuple(end), speed=1.0)])
+    pos, vel, acc, status, _ = _run(ip, 4000, {223: ip.stop})
+    assert InterpStatus.STOPPING in status and status[-1] == InterpStatus.IDLE
+    _assert_limits(pos, vel, acc)
+    assert np.abs(pos[-1] - inverse_kinematics(end)).max() < 1e-9
+    assert _path_error(_tcp(pos), line_path(X0, end)) <= 10e-6
+
+
 def test_pause_holds_on_the_path_and_resume_reaches_the_target() -> None:
     end = X0 + np.array([0.2, 0.1, 0.4, 0.1, 0.1, 0.0, 0.0])
     ip = _start()

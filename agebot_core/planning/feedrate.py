@@ -970,11 +970,27 @@ class FeedrateGenerator:
         lv = bisect.bisect_left(self._speeds, v * (1.0 - 1e-9))
         return lv if lv < self._top else self._top
 
+    def _stop_reaches_end(self) -> bool:
+        """Does the brake that ruckig just planned (a stop) end within 1 µm of the end or past it?
+
+        B holds on its grid only; a stop on B's edge would end a few µm past the end, where
+        the path stops short (a jerk spike). Such a stop lands on the end instead.
+        """
+        traj = self._out.trajectory
+        return bool(traj.at_time(traj.duration)[0][0] >= self._len - 1e-6)
+
     def _try_final(self, i: int) -> bool:
-        """Plan the exact landing on the end; True when it stays under U."""
+        """Plan the exact landing on the end; True when it stays under U.
+
+        A stop's landing is time-optimal under U (it is the brake itself, moved onto the end);
+        otherwise the landing keeps to the override and does not speed up much.
+        """
         n = self._n
         u_rest = self._min_vel(i, n)
-        v_max = max(min(u_rest * self.override, max(self.v, 0.01)), 1e-6)
+        if self.stopping:
+            v_max = max(u_rest, 1e-6)
+        else:
+            v_max = max(min(u_rest * self.override, max(self.v, 0.01)), 1e-6)
         lv = self._end_level(max(self.v, v_max))
         inp = InputParameter(1)
         inp.current_position = [self.s]
@@ -1109,6 +1125,12 @@ class FeedrateGenerator:
         except RuckigError:  # pragma: no cover - degenerate limits
             res = Result.Error
         if res in (Result.Working, Result.Finished):
+            if self.stopping and self._stop_reaches_end():
+                self._final_wait -= 1
+                if self._final_wait <= 0:
+                    if self._try_final(i):
+                        return self._advance_final()
+                    self._final_wait = 20
             s1 = self._out.new_position[0]
             v1 = self._out.new_velocity[0]
             a1 = self._out.new_acceleration[0]
