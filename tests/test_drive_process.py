@@ -38,6 +38,7 @@ from server.bus.codecs import (
     encode_setpoint,
 )
 from server.bus.zenoh_session import free_tcp_endpoint, open_session
+from server.controller.drive_link import DriveLink
 from server.drives.inproc import InProcessDrives
 from server.drives.params import default_drive_params
 
@@ -333,6 +334,41 @@ def test_controller_loss_faults_then_exits(bus: Bus) -> None:
     assert proc.wait(20) == 3
     assert bus.wait(lambda: not bus.alive.get("th3", True), 10)
     assert "no controller for 1.0 s, exiting" in bus.log("th3")
+
+
+def test_a_controller_token_gone_and_back_at_once_is_a_loss(bus: Bus) -> None:
+    """A cut link whose client reconnects in a few ms: the token goes and comes back between
+    two supervision passes. The drive faults all the same, and stays up (its controller is
+    there again)."""
+    proc = bus.start("th3", "--virtual-time", "--orphan-timeout", "1.0")
+    bus.enable("th3")
+    bus.lockstep("th3", 0, 0, np.zeros((8, 3)))
+    bus.token.undeclare()
+    bus.token = bus.session.liveliness().declare_token(keys.controller_alive_key(bus.rid))
+    assert bus.wait(lambda: bus.last("th3").state == S.FAULT, 10), bus.log("th3")
+    assert bus.last("th3").fault == FaultCode.CONTROLLER_LOST
+    time.sleep(1.5)  # past the orphan timeout: with its controller back, it does not exit
+    assert proc.poll() is None, bus.log("th3")
+
+
+def test_the_controller_counts_a_drive_token_gone_and_back_at_once(
+        router: tuple[zenoh.Session, str]) -> None:
+    """The controller's side of the same race: ``losses`` latches what ``alive`` cannot show."""
+    session, endpoint = router
+    rid = f"drvtest{next(_IDS)}"
+    link = DriveLink(session, rid)
+    drive = open_session("client", connect=[endpoint])
+    try:
+        token = drive.liveliness().declare_token(keys.drive_alive_key(rid, "l1"))
+        i = link.index["l1"]
+        assert link.wait_until(lambda links: links[i].alive, 10)
+        token.undeclare()
+        token = drive.liveliness().declare_token(keys.drive_alive_key(rid, "l1"))
+        assert link.wait_until(lambda links: links[i].losses == 1 and links[i].alive, 10)
+        token.undeclare()
+    finally:
+        drive.close()
+        link.close()
 
 
 def test_sigterm_exits_cleanly_and_a_second_drive_is_refused(bus: Bus) -> None:

@@ -502,7 +502,10 @@ class Controller:
     # -- supervision ------------------------------------------------------------------------
     def _supervise_real(self, now: float) -> None:
         since = max(self._stream_start, 0.0)
-        gone = [lk.axis for lk in self.link.links if lk.actual is not None and not lk.alive]
+        gone = [lk.axis for lk in self.link.links
+                if lk.actual is not None and (not lk.alive or lk.losses != lk.losses_seen)]
+        for lk in self.link.links:
+            lk.losses_seen = lk.losses
         if gone:
             self._drive_lost(gone, "its liveliness token is gone (process or link lost)")
         silent = [lk.axis for lk in self.link.links if lk.actual is not None and lk.alive

@@ -27,6 +27,10 @@ class AxisView(Protocol):
     actual: codecs.DriveActual | None
     received: float
     alive: bool
+    losses: int
+    """Times the drive's liveliness went (latched)."""
+    losses_seen: int
+    """``losses`` when the controller last handled one."""
 
     @property
     def frame_seq(self) -> int: ...
@@ -70,6 +74,12 @@ class AxisLink:
     """Monotonic time the last actual arrived [s] (0: never)."""
     alive: bool = False
     """Liveliness token present."""
+    losses: int = 0
+    """Times the token went (DELETE samples). Latched: a token that goes and comes back
+    between two supervision passes (a cut link whose client reconnects in a few ms) is a loss
+    too, which ``alive`` alone would not show."""
+    losses_seen: int = 0
+    """``losses`` when the controller last handled one."""
     decode_errors: int = 0
     frame_seq: int = -1
     """Seq of the last setpoint frame this drive answered (virtual time)."""
@@ -190,7 +200,10 @@ class DriveLink:
         if i is None:
             return
         with self._cond:
-            self.links[i].alive = sample.kind == zenoh.SampleKind.PUT
+            link = self.links[i]
+            link.alive = sample.kind == zenoh.SampleKind.PUT
+            if not link.alive:
+                link.losses += 1
             self._cond.notify_all()
 
     def send_frame(self, seq: int, first_sample: int, t_ns: int, samples: np.ndarray,

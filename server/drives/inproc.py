@@ -45,6 +45,9 @@ class LocalLink:
     received: float = 0.0
     """Monotonic time the last actual was produced [s]."""
     alive: bool = True
+    losses: int = 0
+    """Times its liveliness went (:meth:`InProcessDrives.kill`)."""
+    losses_seen: int = 0
     decode_errors: int = 0
 
     @property
@@ -167,6 +170,7 @@ class InProcessDrives:
         i = self.index[axis]
         self._dead.add(i)
         self.links[i].alive = False
+        self.links[i].losses += 1
 
     def close(self) -> None:
         """Nothing to release."""

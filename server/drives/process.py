@@ -150,8 +150,11 @@ class DriveProcess:
         self.stream_index = -1
         self.controller_alive = False
         self.controller_seen = False
+        self.controller_losses = 0
+        """Times the controller's token went (latched: gone and back between two passes of
+        :meth:`supervise`, as when a cut link reconnects at once, is a loss too)."""
+        self._losses_handled = 0
         self._lost_at: float | None = None
-        self._lost_handled = False
         self._started = time.monotonic()
         self.exit_code = EXIT_OK
         self.pub = session.declare_publisher(
@@ -183,6 +186,8 @@ class DriveProcess:
             self.controller_alive = True
             self.controller_seen = True
         else:
+            if self.controller_seen:
+                self.controller_losses += 1
             self.controller_alive = False
 
     # -- helpers -----------------------------------------------------------------------------
@@ -224,21 +229,9 @@ class DriveProcess:
     def supervise(self) -> bool:
         """Watch the controller; returns False when the process must exit."""
         now = time.monotonic()
-        if self.controller_alive:
-            self._lost_at = None
-            self._lost_handled = False
-            return True
-        if not self.controller_seen:
-            if now - self._started > self.args.startup_timeout:
-                log.error("%s: no controller within %.1f s, exiting", self.axis,
-                          self.args.startup_timeout)
-                self.exit_code = EXIT_ORPHANED
-                return False
-            return True
-        if self._lost_at is None:
-            self._lost_at = now
-        if not self._lost_handled:
-            self._lost_handled = True
+        losses = self.controller_losses
+        if losses != self._losses_handled:
+            self._losses_handled = losses
             self.drive.raise_fault(FaultCode.CONTROLLER_LOST,
                                    f"{self.axis}: controller liveliness token "
                                    f"{keys.controller_alive_key(self.args.robot_id)} is gone")
@@ -249,6 +242,18 @@ class DriveProcess:
                     self.drive.advance_idle(8)
             self.publish(ActualReason.PERIODIC)
             log.warning("%s: controller lost, %s", self.axis, self.drive.state.label)
+        if self.controller_alive:
+            self._lost_at = None
+            return True
+        if not self.controller_seen:
+            if now - self._started > self.args.startup_timeout:
+                log.error("%s: no controller within %.1f s, exiting", self.axis,
+                          self.args.startup_timeout)
+                self.exit_code = EXIT_ORPHANED
+                return False
+            return True
+        if self._lost_at is None:
+            self._lost_at = now
         if now - self._lost_at > self.args.orphan_timeout:
             log.error("%s: no controller for %.1f s, exiting", self.axis,
                       self.args.orphan_timeout)
