@@ -141,7 +141,15 @@ def operating(cell: Cell, name: str) -> Iterator[Agebot]:
     try:
         yield robot
     finally:
-        robot.close()
+        # a test that failed mid-move leaves the next one a robot at rest, not "moving"
+        try:
+            if robot.state()["state"] in ("moving", "stopping"):
+                robot.stop()
+                wait_for(lambda: robot.state()["state"] not in ("moving", "stopping"), 10.0)
+        except AgebotApiError:
+            pass  # the cell may be gone (a crash test); its own fixture reports that
+        finally:
+            robot.close()
 
 
 def wait_for(predicate: Callable[[], bool], timeout: float, period: float = 0.02) -> bool:
