@@ -25,6 +25,10 @@ class KinematicsError(AgebotError):
         super().__init__(message)
         self.status = status
 
+    def __reduce__(self) -> tuple[type[KinematicsError], tuple[str, KinStatus]]:
+        """Pickled with its status (a planning worker process raises it)."""
+        return type(self), (str(self), self.status)
+
 
 class PlanningError(AgebotError):
     """A motion request is refused before anything moves."""

@@ -175,6 +175,13 @@ class RangeMin:
         # scalar reads through memoryviews: Python floats as fast as from lists, no copies
         self.lists = [lv.data for lv in levels]
 
+    def __getstate__(self) -> np.ndarray:
+        """Pickled as its values (memoryviews do not pickle; the table is rebuilt)."""
+        return self.levels[0]
+
+    def __setstate__(self, values: np.ndarray) -> None:
+        self.__init__(values)  # type: ignore[misc]
+
     def query(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
         """min(values[i..j]) elementwise, inclusive, for index arrays with i <= j."""
         i = np.asarray(i)
@@ -413,6 +420,11 @@ class PathTable:
     def nodes(self) -> int:
         """Number of grid cells."""
         return int(self.x_coef.shape[0])
+
+    def __getstate__(self) -> dict[str, object]:
+        """Pickled without the cached :attr:`lists` (Python floats: slow to unpickle, and
+        rebuilt on first use)."""
+        return {k: v for k, v in self.__dict__.items() if k != "lists"}
 
     @cached_property
     def lists(self) -> tuple[list[float], list[float], list[float], list[float]]:
@@ -1173,7 +1185,9 @@ class FeedrateGenerator:
 
         if self._safe(*state(j_lo)):
             lo, hi = j_lo, j_hi
-            for _ in range(10):
+            # (none to choose between when the window is closed: braking at the acceleration
+            # limit, the common case on a brake along B)
+            for _ in range(10 if hi - lo > 1e-6 * jerk else 0):
                 mid = 0.5 * (lo + hi)
                 if self._safe(*state(mid)):
                     lo = mid

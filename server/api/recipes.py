@@ -10,6 +10,7 @@ Step mode runs one recipe step per ``recipes/step``.
 from __future__ import annotations
 
 import multiprocessing
+import pickle
 import threading
 import time
 from collections.abc import Callable
@@ -17,10 +18,12 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from agebot_core.checks import check_recipe
 from agebot_core.frames import Cell
 from agebot_core.params import RobotParams
-from agebot_core.planning import MotionProgram
+from agebot_core.planning import MotionProgram, compile_program
 from agebot_core.recipe import RecipeError
 from agebot_core.recipe.compiler import CompiledRecipe, compile_recipe
 from server.api.validate import ApiError, flag, number, text
@@ -38,6 +41,26 @@ def check_in_worker(text: str, source: str, params: RobotParams, cell: Cell,
     """Load and check a recipe (runs in the check worker process)."""
     loaded = load_recipe_located(text, source)
     return dict(check_recipe(loaded, params, cell, points, start).as_dict())
+
+
+def plan_in_worker(program: MotionProgram, start: np.ndarray, params: RobotParams
+                   ) -> tuple[list[bytes], np.ndarray]:
+    """Plan a recipe's motion program from ``start`` (runs in the worker process).
+
+    Returns each block pickled on its own (see :func:`unpickle_blocks`) and the end joints.
+    """
+    blocks, end = compile_program(program, start, params)
+    return [pickle.dumps(b, protocol=pickle.HIGHEST_PROTOCOL) for b in blocks], end
+
+
+def unpickle_blocks(chunks: list[bytes]) -> list[Any]:
+    """The blocks of :func:`plan_in_worker`, one at a time with a pause between them: a large
+    feed table takes tens of ms to unpickle, all under the GIL that the 2 kHz loop needs."""
+    blocks = []
+    for chunk in chunks:
+        blocks.append(pickle.loads(chunk))  # our own worker's output
+        time.sleep(0.002)
+    return blocks
 
 
 class RecipeService:
@@ -181,7 +204,13 @@ class RecipeService:
     def _start(self, compiled: CompiledRecipe, program: MotionProgram, name: str, holder: str,
                run_id: int, first_item: int) -> Any:
         ctl = self.ctl
-        planned = ctl.compile(program, compiled.params)
+        # Planning a recipe (its feed tables) is seconds of CPU, in the worker process like a
+        # check: in this process it held the GIL that the 2 kHz loop needs, and the drives
+        # missed setpoints just before the run started.
+        start = ctl.planning_start()
+        chunks, end = self._pool.submit(plan_in_worker, program, start,
+                                        compiled.params).result(timeout=CHECK_TIMEOUT_S)
+        planned = (unpickle_blocks(chunks), end, start)
         items = [(getattr(item, "path", ""), item.chamber) for item in compiled.items]
         was_recording = ctl.trace is not None
         if not was_recording:

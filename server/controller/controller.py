@@ -170,8 +170,14 @@ class Controller:
         self.override = 1.0
         self.manual = False
         self.alarms: list[Alarm] = []
-        self._underruns: deque[tuple[float, list[int]]] = deque()
-        """(time, each drive's missed-sample count) while moving, over the overload window."""
+        self._underruns: deque[tuple[float, list[int | None]]] = deque()
+        """(time, each drive's missed-sample count) while moving, over the overload window;
+        None for a drive that has not yet reported a sample of the motion."""
+        self._overload_base: list[int | None] | None = None
+        """Each drive's missed-sample count when it first reported a sample computed since the
+        motion started (None: not yet); None at rest."""
+        self._overload_from = 0
+        """First sample index that counts for the overload check (the motion's)."""
         self.motion: Motion | None = None
         self.motions: dict[str, Motion] = {}
         self._motion_counter = 0
@@ -520,13 +526,28 @@ class Controller:
         history = self._underruns
         if self.state not in (CellState.MOVING, CellState.STOPPING):
             history.clear()  # a standing axis loses nothing by a missed sample
+            self._overload_base = None
             return
-        counts = [lk.actual.underruns if lk.actual else 0 for lk in self.link.links]
+        base = self._overload_base
+        if base is None:
+            # Only samples of the motion count: misses at rest just before it (a compile
+            # holding the GIL) reach the controller in actuals that come after the start.
+            base = self._overload_base = [None] * len(self.link.links)
+            self._overload_from = self.sample
+        counts: list[int | None] = []
+        for i, lk in enumerate(self.link.links):
+            a = lk.actual
+            if base[i] is None and a is not None and a.sample >= self._overload_from:
+                base[i] = a.underruns
+            counts.append(a.underruns if a is not None and base[i] is not None else None)
         history.append((now, counts))
         while now - history[0][0] > OVERLOAD_WINDOW_S:
             history.popleft()
-        for lk, count, first in zip(self.link.links, counts, history[0][1], strict=True):
-            missed = count - first
+        for lk, count, first, b in zip(self.link.links, counts, history[0][1], base,
+                                       strict=True):
+            if count is None:
+                continue
+            missed = count - (b if first is None else first)  # type: ignore[operator]
             if missed > OVERLOAD_MISSED:
                 self.raise_alarm(
                     "controller_overload",
@@ -866,11 +887,19 @@ class Controller:
         Raises:
             ControllerError: while the robot moves; PlanningError for a refused program.
         """
-        if self._busy():
-            raise ControllerError("move refused: the robot is moving (stop it first)")
-        start = self.cmd.copy()
+        start = self.planning_start()
         blocks, end = compile_program(program, start, params or self.p)
         return blocks, end, start
+
+    def planning_start(self) -> np.ndarray:
+        """The joints a program is planned from: the commanded position, at rest.
+
+        Raises:
+            ControllerError: while the robot moves.
+        """
+        if self._busy():
+            raise ControllerError("move refused: the robot is moving (stop it first)")
+        return self.cmd.copy()
 
     def cmd_execute(self, compiled: tuple[Any, np.ndarray, np.ndarray], kind: str, label: str,
                     owner: str, **meta: Any) -> Motion:

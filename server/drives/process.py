@@ -154,6 +154,7 @@ class DriveProcess:
         """Times the controller's token went (latched: gone and back between two passes of
         :meth:`supervise`, as when a cut link reconnects at once, is a loss too)."""
         self._losses_handled = 0
+        self._logged_fault = ""
         self._lost_at: float | None = None
         self._started = time.monotonic()
         self.exit_code = EXIT_OK
@@ -192,7 +193,13 @@ class DriveProcess:
 
     # -- helpers -----------------------------------------------------------------------------
     def publish(self, reason: ActualReason, t_ns: int | None = None) -> None:
-        """Publish the drive's actual now."""
+        """Publish the drive's actual now (a new fault's detail goes to the log first: the
+        actual carries only its code)."""
+        detail = self.drive.fault_detail
+        if detail != self._logged_fault:
+            self._logged_fault = detail
+            if detail:
+                log.warning("%s fault at sample %d: %s", self.axis, self.drive.sample, detail)
         if t_ns is None:
             t_ns = ((self.drive.sample + 1) * SAMPLE_PERIOD_NS if self.args.virtual_time
                     else time.monotonic_ns())

@@ -10,6 +10,7 @@ import io
 import os
 import signal
 import subprocess
+import threading
 import time
 
 import numpy as np
@@ -69,8 +70,11 @@ def _assert_stopped_within_limits(robot: Agebot, skip: int) -> None:
         assert np.all(np.abs(vel[held_v, i]) <= P.max_velocity[i] * scale[i] * 1.01), i
         assert np.all(np.abs(acc[held_a, i]) <= P.max_acceleration[i] * scale[i] * 1.01), i
     assert not enabled[-1].any()  # power removed after the stop
+    # at rest when power went off: power may go in the cycle the brake ends, whose last step
+    # is a jerk-limited one, J dt^3 / 6 (0.6 nm on d1: 0.00125 mm/s over the cycle)
     last = np.flatnonzero(enabled.any(axis=1))[-1]
-    assert np.all(np.abs(vel[last - 1]) < 1e-6)  # at rest when power went off
+    last_step = P.max_jerk * scale * float(np.median(dt)) ** 2
+    assert np.all(np.abs(vel[last - 1]) <= last_step), (vel[last - 1], last_step)
 
 
 def _reset_to_standby(robot: Agebot) -> None:
@@ -219,3 +223,30 @@ def test_a_stalled_controller_at_rest_is_no_alarm(cell: Cell, robot: Agebot) -> 
     time.sleep(0.5)
     state = robot.state()
     assert state["state"] == "standby" and not state["alarms"], state
+
+
+def test_a_move_asked_during_a_stall_at_rest_is_no_overload(cell: Cell, robot: Agebot) -> None:
+    """The loop stalled at rest just before a motion: the drives missed 300 samples standing,
+    which do not count for the motion's overload check (only samples computed since it
+    started do). A guard: the soak's failures (a recipe's planning holding the GIL just
+    before its run) came from actuals that reported such misses after the start, a timing
+    that this stall does not force."""
+    assert robot.state()["state"] == "standby"
+    joints = robot.state()["joints"]
+    target = FAR if abs(joints[0] - FAR[0]) > abs(joints[0] - NEAR[0]) else NEAR
+    replies: list[dict[str, object]] = []
+    pid = cell.controller_pid()
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        asker = threading.Thread(target=lambda: replies.append(robot.move(
+            type="ptp", frame="ACS", target=target, speed=0.5, wait=False)))
+        asker.start()
+        time.sleep(0.15)  # 300 samples missed at rest, three times the moving limit
+    finally:
+        os.kill(pid, signal.SIGCONT)
+    asker.join(10.0)
+    assert replies, "the move was not answered"
+    assert wait_for(lambda: robot.state()["state"] == "standby", 30.0), robot.state()
+    state = robot.state()
+    assert not state["alarms"], state["alarms"]
+    assert robot.state()["joints"][0] == pytest.approx(target[0], abs=0.05)  # measured, mm
