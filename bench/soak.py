@@ -100,6 +100,7 @@ def soak(seconds: float) -> dict[str, Any]:
                     failures.append(str(exc)[:200])
                     if failed > MAX_FAILED_RUNS:
                         break
+                    robot.acquire()  # a run that failed may have lost the lease too
                     if robot.state()["state"] in ("error_stop", "estop"):
                         robot.reset()
                     if robot.state()["state"] == "disabled":

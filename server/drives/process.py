@@ -155,6 +155,8 @@ class DriveProcess:
         :meth:`supervise`, as when a cut link reconnects at once, is a loss too)."""
         self._losses_handled = 0
         self._logged_fault = ""
+        self.starved = 0
+        """Real time: wake-ups later than the jitter buffer (this process got no CPU)."""
         self._lost_at: float | None = None
         self._started = time.monotonic()
         self.exit_code = EXIT_OK
@@ -328,7 +330,10 @@ class DriveProcess:
         last_pub = 0
         next_wake = t0 + period_ns
         setpoints, controls = self._subs[0], self._subs[1]
-        while not self.stop.is_set():
+        starved_ns = delay * SAMPLE_PERIOD_NS
+        last_ns = t0
+
+        def take_in() -> None:
             while (message := controls.try_recv()) is not None:
                 self.apply_control(message.payload.to_bytes())
                 self.publish(ActualReason.CONTROL)
@@ -340,7 +345,20 @@ class DriveProcess:
                     continue
                 playout.put(frame, clock)
                 self.seq = frame.seq
+
+        while not self.stop.is_set():
+            take_in()
             now = time.monotonic_ns()
+            if now - last_ns > starved_ns:
+                # This process got no CPU for longer than its jitter buffer (a simulated
+                # drive shares the host): Zenoh's receive thread, starved with it, may still
+                # hold frames the controller sent in time. Let it hand them over before
+                # they are counted missing, which would blame the controller.
+                self.starved += 1
+                time.sleep(0.001)
+                take_in()
+                now = time.monotonic_ns()
+            last_ns = now
             due = (now - t0) // SAMPLE_PERIOD_NS + 1 - clock
             if due > 0:
                 samples, present = playout.take(due, clock)
