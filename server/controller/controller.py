@@ -318,6 +318,12 @@ class Controller:
             log.warning("no actual from %s within 2 s of the start: the command is home until "
                         "the drives report", " ".join(silent))
             self.cmd = np.array(self.p.home)
+        # the measured joints too, before the first cycle's follow-up copies them into the
+        # command (left at zeros, they went out as the first 12 ms of setpoints: a drive
+        # enabled within 100 ms of the start played them, a following error of 63 mm on a
+        # wrist axis). Positions only: an observer step here would make virtual time depend on
+        # whether the drives answered in time.
+        self.act = self.cmd.copy()
         self._sync_interp(self.cmd)
         self._initialised = True
 
