@@ -69,10 +69,13 @@ def _assert_stopped_within_limits(robot: Agebot, skip: int) -> None:
         assert held_v.any()
         assert np.all(np.abs(vel[held_v, i]) <= P.max_velocity[i] * scale[i] * 1.01), i
         assert np.all(np.abs(acc[held_a, i]) <= P.max_acceleration[i] * scale[i] * 1.01), i
-    assert not enabled[-1].any()  # power removed after the stop
+    # power removed after the stop (the skipped axis's state is the last its drive reported:
+    # a lost drive's "enabled" stays in the trace until it reports again)
+    others = [i for i in range(7) if i != skip]
+    assert not enabled[-1, others].any()
     # at rest when power went off: power may go in the cycle the brake ends, whose last step
     # is a jerk-limited one, J dt^3 / 6 (0.6 nm on d1: 0.00125 mm/s over the cycle)
-    last = np.flatnonzero(enabled.any(axis=1))[-1]
+    last = np.flatnonzero(enabled[:, others].any(axis=1))[-1]
     last_step = P.max_jerk * scale * float(np.median(dt)) ** 2
     assert np.all(np.abs(vel[last - 1]) <= last_step), (vel[last - 1], last_step)
 
