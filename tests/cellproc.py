@@ -38,6 +38,7 @@ class Cell:
         self.port = free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.robot_id = robot_id
+        self.virtual_time = virtual_time
         self.data_dir = data_dir
         self.credentials = credentials or {}
         self.http_port = http_port or free_port()
@@ -60,7 +61,8 @@ class Cell:
         return Agebot(connect=self.endpoint, robot_id=self.robot_id, name=name, **options)
 
     def wait_ready(self, timeout: float = 30.0) -> Agebot:
-        """Wait until the controller answers and all seven drives report; return a client."""
+        """Wait until the controller answers, all seven drives report and the loop has run
+        :data:`SETTLE_S`; return a client."""
         deadline = time.monotonic() + timeout
         last: Exception | None = None
         while time.monotonic() < deadline:
@@ -74,7 +76,8 @@ class Cell:
                 continue
             try:
                 state = robot.state()
-                if all(d["alive"] and d["state"] != "no actual" for d in state["drives"]):
+                if all(d["alive"] and d["state"] != "no actual" for d in state["drives"]) \
+                        and (self.virtual_time or state["t"] >= SETTLE_S):
                     robot.timeout = 10.0
                     return robot
             except AgebotApiError as exc:
@@ -133,6 +136,11 @@ def running_cell(data_dir: Path, ready_timeout: float = 60.0) -> Iterator[Cell]:
         yield cell
     finally:
         cell.stop()
+
+
+SETTLE_S = 2.0
+"""Controller time [s] a test cell runs before its tests start: in its first second nine
+processes still warm up on two cores (a jog at 0.7 s saw a 90 ms stall in a fresh clone)."""
 
 
 def operating(cell: Cell, name: str) -> Iterator[Agebot]:
