@@ -1,12 +1,24 @@
-"""Test-wide hooks: a failing test that used a real cell shows that cell's log."""
+"""Test-wide hooks: Hypothesis profiles; a failing test that used a real cell shows its log.
+
+The property tests draw the same examples on every run (profile ``ci``, the default), so that
+``make test`` on a clean clone checks exactly what passed here. To explore new examples, run
+them with ``HYPOTHESIS_PROFILE=explore`` (random draws, failures kept in ``.hypothesis``):
+``HYPOTHESIS_PROFILE=explore make test ARGS=tests/test_planning_interpolator.py``.
+"""
 
 from __future__ import annotations
 
+import os
 from collections.abc import Generator
 from typing import Any
 
 import pytest
 from cellproc import Cell
+from hypothesis import settings
+
+settings.register_profile("ci", derandomize=True, database=None)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
 @pytest.hookimpl(hookwrapper=True)

@@ -208,6 +208,22 @@ def test_a_stop_whose_brake_ends_at_the_end_of_the_path_lands_on_it() -> None:
     assert _path_error(_tcp(pos), line_path(X0, end)) <= 10e-6
 
 
+def test_a_hold_by_override_0_whose_brake_ends_at_the_end_of_the_path_lands_on_it() -> None:
+    """The same short line, held by override 0 while speeding up: its brake too ends right at
+    the end. Only stops landed there, so this brake left B's grid and ended 75 µm past the
+    end (a 389 % acceleration spike on d1, found by the property below in CI).
+    """
+    end = X0 + np.array([0.0, 0.0, 0.07, 0.0, 0.0, 0.0, 0.0])
+    ip = _start()
+    ip.load([Lin(tuple(end), speed=1.0)])
+    pos, vel, acc, status, _ = _run(ip, 4000, {223: lambda: ip.set_override(0.0),
+                                               1000: lambda: ip.set_override(1.0)})
+    assert status[-1] == InterpStatus.IDLE
+    _assert_limits(pos, vel, acc)
+    assert np.abs(pos[-1] - inverse_kinematics(end)).max() < 1e-9
+    assert _path_error(_tcp(pos), line_path(X0, end)) <= 10e-6
+
+
 def test_pause_holds_on_the_path_and_resume_reaches_the_target() -> None:
     end = X0 + np.array([0.2, 0.1, 0.4, 0.1, 0.1, 0.0, 0.0])
     ip = _start()

@@ -74,6 +74,8 @@ STALL_TIME = 2.0
 """A feed that runs below ``STALL_RATIO`` of its wanted speed this long [s] is a stall."""
 STALL_RATIO = 1e-3
 """Share of the wanted speed ``override * U(s)`` under which the feed counts as stalled [-]."""
+HOLD_OVERRIDE = 1e-3
+"""An override at or under this [-] brakes to a hold, like a stop (a feed hold)."""
 MIN_TURN_RADIUS = 1e-3
 """Smallest turn radius [m] of a CP path: a tighter turn (a near-cusp of a NURBS whose control
 polygon doubles back, a tiny blend zone at a sharp corner) is refused before any motion, as the
@@ -982,11 +984,16 @@ class FeedrateGenerator:
         lv = bisect.bisect_left(self._speeds, v * (1.0 - 1e-9))
         return lv if lv < self._top else self._top
 
-    def _stop_reaches_end(self) -> bool:
-        """Does the brake that ruckig just planned (a stop) end within 1 µm of the end or past it?
+    def _braking_to_hold(self) -> bool:
+        """Is the feed braking to a standstill: a stop, or an override of about 0 (a hold)?"""
+        return self.stopping or self.override <= HOLD_OVERRIDE
 
-        B holds on its grid only; a stop on B's edge would end a few µm past the end, where
-        the path stops short (a jerk spike). Such a stop lands on the end instead.
+    def _stop_reaches_end(self) -> bool:
+        """Does the brake that ruckig just planned (a stop or hold) end within 1 µm of the end
+        or past it?
+
+        B holds on its grid only; a brake on B's edge would end a few µm past the end, where
+        the path stops short (an acceleration spike). Such a brake lands on the end instead.
         """
         traj = self._out.trajectory
         return bool(traj.at_time(traj.duration)[0][0] >= self._len - 1e-6)
@@ -994,12 +1001,12 @@ class FeedrateGenerator:
     def _try_final(self, i: int) -> bool:
         """Plan the exact landing on the end; True when it stays under U.
 
-        A stop's landing is time-optimal under U (it is the brake itself, moved onto the end);
-        otherwise the landing keeps to the override and does not speed up much.
+        A stop's or hold's landing is time-optimal under U (it is the brake itself, moved onto
+        the end); otherwise the landing keeps to the override and does not speed up much.
         """
         n = self._n
         u_rest = self._min_vel(i, n)
-        if self.stopping:
+        if self._braking_to_hold():
             v_max = max(u_rest, 1e-6)
         else:
             v_max = max(min(u_rest * self.override, max(self.v, 0.01)), 1e-6)
@@ -1093,7 +1100,7 @@ class FeedrateGenerator:
             if i < n and self._u[i + 1] < u:
                 u = self._u[i + 1]
             target = self.override * u
-            if self.override > 1e-3:  # near the end: hand over to an exact landing
+            if self.override > HOLD_OVERRIDE:  # near the end: hand over to an exact landing
                 ap = a if a > 0.0 else 0.0
                 v0 = v + 0.5 * ap * ap / jerk
                 remaining = self._len - s - v * ap / jerk
@@ -1137,7 +1144,7 @@ class FeedrateGenerator:
         except RuckigError:  # pragma: no cover - degenerate limits
             res = Result.Error
         if res in (Result.Working, Result.Finished):
-            if self.stopping and self._stop_reaches_end():
+            if self._braking_to_hold() and self._stop_reaches_end():
                 self._final_wait -= 1
                 if self._final_wait <= 0:
                     if self._try_final(i):
