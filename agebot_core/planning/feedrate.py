@@ -163,45 +163,98 @@ def quintic_coefficients(y: np.ndarray, d1: np.ndarray, d2: np.ndarray, h: float
 
 
 class RangeMin:
-    """Sparse table for minimum queries over index ranges of a fixed array."""
+    """Minimum queries over index ranges of a fixed array, in O(1) and about 7 n floats.
+
+    A sparse table over windows of up to ``BLOCK`` values answers ranges of up to
+    ``2 BLOCK`` with two reads; a longer range is its first and last ``BLOCK`` values and the
+    whole blocks of ``BLOCK`` between them, from a sparse table of the block minima; a range
+    to the end reads the suffix minima. (A plain sparse table is ``n log2 n`` floats: 148 MB
+    for the 21 tables of a 55k-node feed table, where this one is about 60 MB.)
+    """
+
+    BLOCK_BITS = 4
+    BLOCK = 1 << BLOCK_BITS
+    """Block length [values]."""
 
     def __init__(self, values: np.ndarray) -> None:
         v = np.ascontiguousarray(values, dtype=float)
-        levels = [v]
+        self.size = v.size
+        fine = [v]
         k = 1
-        while 2 * k <= v.size:
-            prev = levels[-1]
-            levels.append(np.minimum(prev[:-k], prev[k:]))
+        while k < self.BLOCK and 2 * k <= v.size:
+            prev = fine[-1]
+            fine.append(np.minimum(prev[:-k], prev[k:]))
             k *= 2
-        self.levels = levels
+        nb = v.size // self.BLOCK
+        coarse = [fine[-1][::self.BLOCK][:nb].copy()] if len(fine) > self.BLOCK_BITS else []
+        k = 1
+        while coarse and 2 * k <= nb:
+            prev = coarse[-1]
+            coarse.append(np.minimum(prev[:-k], prev[k:]))
+            k *= 2
+        self.fine = fine
+        self.coarse = coarse
+        self.suffix = np.minimum.accumulate(v[::-1])[::-1].copy()
         # scalar reads through memoryviews: Python floats as fast as from lists, no copies
-        self.lists = [lv.data for lv in levels]
+        self._fine = [lv.data for lv in fine]
+        self._coarse = [lv.data for lv in coarse]
+        self._suffix = self.suffix.data
 
     def __getstate__(self) -> np.ndarray:
-        """Pickled as its values (memoryviews do not pickle; the table is rebuilt)."""
-        return self.levels[0]
+        """Pickled as its values (memoryviews do not pickle; the tables are rebuilt)."""
+        return self.fine[0]
 
     def __setstate__(self, values: np.ndarray) -> None:
         self.__init__(values)  # type: ignore[misc]
 
     def query(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
         """min(values[i..j]) elementwise, inclusive, for index arrays with i <= j."""
-        i = np.asarray(i)
-        j = np.asarray(j)
+        i, j = np.broadcast_arrays(np.asarray(i, dtype=int), np.asarray(j, dtype=int))
+        out = np.empty(i.shape)
         k = np.floor(np.log2(np.maximum(j - i + 1, 1))).astype(int)
-        out = np.empty(np.broadcast(i, j).shape)
-        for lev in np.unique(k):
-            m = k == lev
-            arr = self.levels[lev]
+        short = k <= self.BLOCK_BITS
+        for lev in np.unique(k[short]):
+            m = short & (k == lev)
+            arr = self.fine[lev]
             out[m] = np.minimum(arr[i[m]], arr[j[m] - (1 << lev) + 1])
+        if np.any(~short):
+            li, lj = i[~short], j[~short]
+            top = self.fine[self.BLOCK_BITS]
+            res = np.minimum(top[li], top[lj - self.BLOCK + 1])
+            bi = (li + self.BLOCK - 1) >> self.BLOCK_BITS
+            bj = ((lj + 1) >> self.BLOCK_BITS) - 1
+            kb = np.floor(np.log2(bj - bi + 1)).astype(int)
+            for lev in np.unique(kb):
+                m = kb == lev
+                arr = self.coarse[lev]
+                res[m] = np.minimum(res[m], np.minimum(arr[bi[m]], arr[bj[m] - (1 << lev) + 1]))
+            out[~short] = res
         return out
 
     def query1(self, i: int, j: int) -> float:
         """min(values[i..j]) for scalar indices, i <= j."""
-        k = (j - i + 1).bit_length() - 1
-        lv = self.lists[k]
-        a: float = lv[i]
-        b: float = lv[j - (1 << k) + 1]
+        if j == self.size - 1:
+            return self._suffix[i]
+        span = j - i + 1
+        k = span.bit_length() - 1
+        if k <= self.BLOCK_BITS:
+            lv = self._fine[k]
+            a: float = lv[i]
+            b: float = lv[j - (1 << k) + 1]
+            return a if a < b else b
+        top = self._fine[self.BLOCK_BITS]
+        a = top[i]
+        b = top[j - self.BLOCK + 1]
+        if b < a:
+            a = b
+        bi = (i + self.BLOCK - 1) >> self.BLOCK_BITS
+        bj = ((j + 1) >> self.BLOCK_BITS) - 1
+        k = (bj - bi + 1).bit_length() - 1
+        lv = self._coarse[k]
+        b = lv[bi]
+        if b < a:
+            a = b
+        b = lv[bj - (1 << k) + 1]
         return a if a < b else b
 
 
@@ -1193,8 +1246,10 @@ class FeedrateGenerator:
         if self._safe(*state(j_lo)):
             lo, hi = j_lo, j_hi
             # (none to choose between when the window is closed: braking at the acceleration
-            # limit, the common case on a brake along B)
-            for _ in range(10 if hi - lo > 1e-6 * jerk else 0):
+            # limit, the common case on a brake along B; 6 halvings leave 1/64 of the window,
+            # under 1e-7 m/s of speed a cycle: 10 took 14 us more a cycle on a brake along B
+            # and the reference paths no less time)
+            for _ in range(6 if hi - lo > 1e-6 * jerk else 0):
                 mid = 0.5 * (lo + hi)
                 if self._safe(*state(mid)):
                     lo = mid
