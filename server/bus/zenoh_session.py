@@ -107,12 +107,16 @@ def open_session(mode: Mode = "client", *, listen: Sequence[str] = (),
     return zenoh.open(cfg)
 
 
-def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
-    """``tcp/<host>:<port>`` with a port that is free now (tests and benchmarks)."""
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port on ``host`` that is free now (nothing listens on it)."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
         sock.bind((host, 0))
-        port = sock.getsockname()[1]
-    return f"tcp/{host}:{port}"
+        return int(sock.getsockname()[1])
+
+
+def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
+    """``tcp/<host>:<port>`` with a port that is free now (tests and benchmarks)."""
+    return f"tcp/{host}:{free_port(host)}"
 
 
 def _endpoints(name: str, values: Sequence[str]) -> list[str]:

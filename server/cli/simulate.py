@@ -25,7 +25,6 @@ import csv
 import io
 import itertools
 import json
-import socket
 import subprocess
 import sys
 import tempfile
@@ -41,6 +40,7 @@ from agebot_core.checks.limits import check_trajectory
 from agebot_core.checks.preflight import CheckReport
 from agebot_core.params import AXIS_NAMES, ROTARY_AXES, RobotParams
 from agebot_core.recipe.compiler import DEFAULT_START
+from server.bus.zenoh_session import free_port
 from server.cli.recipe_cmd import UsageError, _Parser, add_common_arguments, run_check
 
 DT = 0.0005
@@ -61,13 +61,6 @@ def build_parser() -> argparse.ArgumentParser:
                         help="wall-time limit of the run [s]")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
-
-
-def free_port() -> int:
-    """A free TCP port on the loopback interface."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _display(joints: list[float] | tuple[float, ...]) -> list[float]:

@@ -9,22 +9,16 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 from typing import IO, Any
 
+from server.bus.zenoh_session import free_port
+
 START_TIMEOUT_S = 60.0
 """How long the cell may take to publish its first state [s]."""
-
-
-def free_port() -> int:
-    """A TCP port on loopback that is free now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 class DevCell:

@@ -10,7 +10,6 @@ from __future__ import annotations
 import contextlib
 import os
 import re
-import socket
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -18,6 +17,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+
+from server.bus.zenoh_session import free_port
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
@@ -35,13 +36,6 @@ os.environ.setdefault("PLAYWRIGHT_SKIP_BROWSER_DOWNLOAD", "1")
 # up to ~2 s while it renders a moving scene; the HMI would then stop and restart a held jog.
 # Release and tab close stop at once whatever this is (server/hmi/jog.py).
 os.environ.setdefault("AGEBOT_HMI_HOLD_TIMEOUT_S", "2.5")
-
-
-def free_port() -> int:
-    """A TCP port on loopback that is free now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 def running_hmi(endpoint: str, robot_id: str) -> Iterator[Any]:
