@@ -1104,6 +1104,17 @@ class FeedrateGenerator:
         self._final_t = 0.0
         return True
 
+    def _land(self, i: int) -> bool:
+        """Try the exact landing on the end (:meth:`_try_final`), at most every 20 cycles
+        once a try failed; True when it is planned (then :meth:`_advance_final` runs it)."""
+        self._final_wait -= 1
+        if self._final_wait > 0:
+            return False
+        if self._try_final(i):
+            return True
+        self._final_wait = 20
+        return False
+
     def _advance_final(self) -> FeedStatus:
         assert self._final is not None
         self._final_t += self.dt
@@ -1163,13 +1174,9 @@ class FeedrateGenerator:
                 # (not in a level much weaker than the lowest: the landing would brake far
                 # too early with its limits; the feed brakes along B down to a better level)
                 strong = lv_e == 0 or a_e >= 0.8 * self._acc_q[0](i, n)
-                if remaining <= 0.002 or (strong and stop_distance(v0, a_e, j_e)
-                                          >= 0.98 * remaining - 1e-7):
-                    self._final_wait -= 1
-                    if self._final_wait <= 0:
-                        if self._try_final(i):
-                            return self._advance_final()
-                        self._final_wait = 20
+                if (remaining <= 0.002 or (strong and stop_distance(v0, a_e, j_e)
+                                           >= 0.98 * remaining - 1e-7)) and self._land(i):
+                    return self._advance_final()
         elif v <= 1e-9 and -1e-9 <= a <= 1e-9:
             self.v = self.a = self.jerk = 0.0
             self.status = FeedStatus.HOLD
@@ -1197,12 +1204,8 @@ class FeedrateGenerator:
         except RuckigError:  # pragma: no cover - degenerate limits
             res = Result.Error
         if res in (Result.Working, Result.Finished):
-            if self._braking_to_hold() and self._stop_reaches_end():
-                self._final_wait -= 1
-                if self._final_wait <= 0:
-                    if self._try_final(i):
-                        return self._advance_final()
-                    self._final_wait = 20
+            if self._braking_to_hold() and self._stop_reaches_end() and self._land(i):
+                return self._advance_final()
             s1 = self._out.new_position[0]
             v1 = self._out.new_velocity[0]
             a1 = self._out.new_acceleration[0]

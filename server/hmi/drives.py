@@ -45,7 +45,7 @@ def drives_html(state: dict[str, Any] | None) -> str:
         rows.append(
             f'<tr class="{cls}" data-drive="{esc(axis)}" data-cia="{esc(d.get("state", ""))}">'
             f'<td><b>{esc(axis)}</b></td><td title="statusword {sw_text}">'
-            f'{esc(d.get("state", "?"))}{"" if alive else " (process dead)"}'
+            f'{esc(d.get("state", "?"))}{"" if alive else " (lost: last reported)"}'
             f'<div class="ag-small">{sw_text}</div></td>'
             f'<td class="ag-num">{fmt(d.get("position"), 1)}<br>{fmt(d.get("velocity"), 1)}</td>'
             f'<td class="ag-num">{fmt(d.get("current"), 2)}</td>'
