@@ -27,7 +27,7 @@ from agebot_core.planning import MotionProgram, compile_program
 from agebot_core.recipe import RecipeError
 from agebot_core.recipe.compiler import CompiledRecipe, compile_recipe
 from server.api.validate import ApiError, flag, number, text
-from server.bus.realtime import background_worker
+from server.bus.realtime import background_worker, release_free_memory
 from server.recipes.loader import LoadedRecipe, load_recipe_located
 from server.store import Store
 
@@ -236,6 +236,7 @@ class RecipeService:
                                       "chambers": motion.meta.get("chamber_times", {})})
         self._emit({"schema": "agebot.event/1", "t": time.time(), "kind": "recipe_done",
                     "recipe": name, "run": run_id, "outcome": outcome})
+        release_free_memory()  # the run's feed tables are freed, its trace blocks replaced
 
     def v_step(self, payload: dict[str, Any]) -> dict[str, Any]:
         with self._lock:

@@ -35,7 +35,7 @@ DRIVE = _obj({
     "axis": {"enum": ["d1", "th1", "th2", "th3", "l1", "l2", "l3"]}, "alive": BOOL,
     "state": STR, "statusword": INT, "fault": NULLABLE_STR, "fault_code": INT,
     "position": NULLABLE_NUM, "velocity": NULLABLE_NUM, "current": NULLABLE_NUM,
-    "following_error": NULLABLE_NUM, "underruns": INT,
+    "following_error": NULLABLE_NUM, "underruns": INT, "late": INT,
 })
 STATE = _obj({
     "schema": {"const": "agebot.state/1"}, "t": NUM, "robot_id": STR,

@@ -1,4 +1,4 @@
-"""Scheduling of the cell's processes, and the garbage collector, for the 2 kHz loops.
+"""Scheduling of the cell's processes, their garbage collector and their allocator.
 
 Each cell process raises its priority before it opens its Zenoh session, so that Zenoh's own
 threads inherit it. The default is the highest CFS weight (nice -20, where the OS allows it):
@@ -30,6 +30,7 @@ real-time classes stay far below the kernel's budget of 95 % of each CPU second.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import gc
 import os
 import struct
@@ -157,6 +158,47 @@ def background_worker() -> None:
                 os._exit(0)
 
     threading.Thread(target=watch, daemon=True, name="agebot-worker-parent").start()
+
+
+M_MMAP_THRESHOLD = -3
+"""glibc's ``mallopt`` parameter: the size from which a block gets a mapping of its own."""
+MMAP_THRESHOLD_BYTES = 128 * 1024
+"""Blocks of this size or more are mapped on their own and unmapped when freed [bytes]
+(glibc's initial value, kept instead of raised)."""
+
+
+def fix_mmap_threshold(threshold: int = MMAP_THRESHOLD_BYTES) -> str:
+    """Keep glibc's malloc from raising its mmap threshold, so that large freed blocks go back
+    to the OS.
+
+    By default glibc raises the threshold to the size of every mapped block freed (up to
+    32 MiB). After the first recipe run's feed tables were freed, the next run's tables and
+    trace came from the heap, where the small objects allocated between them pin the freed
+    space: the controller grew 447, 664, 810, 815, 992 MB over five rinse-dry runs, and 415,
+    446, 451, 483, 488 MB with the threshold held. Not glibc (or no ``mallopt``): no change.
+
+    Returns:
+        What was done, for the logs.
+    """
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return "malloc: not glibc, left as it is"
+    mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+    if mallopt(M_MMAP_THRESHOLD, threshold) != 1:
+        return "malloc: mmap threshold not set"
+    return f"malloc: blocks >= {threshold // 1024} KiB mapped on their own"
+
+
+def release_free_memory() -> None:
+    """Give the heap's free pages back to the OS (glibc ``malloc_trim``), after a recipe run.
+
+    With the threshold of :func:`fix_mmap_threshold` held, the heap still kept about 30 MB
+    every second run (415, 446, 451, 483, 488 MB); trimmed at the end of each run: 424, 430,
+    435, 440, 445 MB. Not glibc: nothing.
+    """
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None).malloc_trim(0)
 
 
 def quiet_gc() -> None:

@@ -73,9 +73,12 @@ FRAME_SAMPLES_VT = codecs.MAX_VIRTUAL_SAMPLES
 """Samples per frame in virtual time (32 ms: one lockstep round trip costs ~1.5 ms)."""
 LOOP_PRIORITY = 40
 """``SCHED_FIFO`` priority of the real-time loop thread (above the router's ``SCHED_RR`` 30)."""
-LEAD_SAMPLES = 24
-"""Real time: how far the controller computes ahead of its own clock [samples] (12 ms: a
-frame period plus 8 ms of slack for late wake-ups, on top of the drives' jitter buffer)."""
+LEAD_SAMPLES = 48
+"""Real time: how far the controller computes ahead of its own clock [samples] (24 ms: a
+frame period plus 20 ms of slack for late wake-ups and late frames). With 12 ms, a cell
+beside two busy processes (a software-rendered browser) had every drive count ~185 samples
+that came after their tick (``late`` = ``underruns``) in 40 s of jogging, and d1 faulted on its
+following error; with 24 ms none, beside three. It costs ~12 ms of jog and stop latency."""
 ACTUAL_TIMEOUT_S = 0.2
 """Real time: a drive whose actuals stop for this long is lost [s]."""
 OVERLOAD_WINDOW_S = 1.0
@@ -993,6 +996,7 @@ class Controller:
                 "current": a.current if a else None,
                 "following_error": a.following_error * scale if a else None,
                 "underruns": a.underruns if a else 0,
+                "late": a.late if a else 0,
             })
         program = dict(self.program_info)
         if self.motion is not None:

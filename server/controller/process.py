@@ -28,7 +28,7 @@ from server.api.service import ApiService
 from server.api.validate import ApiError
 from server.bus import keys
 from server.bus.config import load_cell_config, load_robot_config
-from server.bus.realtime import make_realtime, quiet_gc
+from server.bus.realtime import fix_mmap_threshold, make_realtime, quiet_gc
 from server.bus.zenoh_session import open_session
 from server.cli.lifetime import watch_supervisor
 from server.controller.controller import STATE_PERIOD_S, Controller
@@ -61,6 +61,7 @@ class ControllerProcess:
 
     def __init__(self, args: argparse.Namespace) -> None:
         self.args = args
+        self.allocator = fix_mmap_threshold()  # recipe runs come and go for years
         params, _raw = load_robot_config(args.config)
         cell = load_cell_config(args.cell)
         credentials: dict[str, Any] = {}
