@@ -195,7 +195,9 @@ def release_free_memory() -> None:
 
     With the threshold of :func:`fix_mmap_threshold` held, the heap still kept about 30 MB
     every second run (415, 446, 451, 483, 488 MB); trimmed at the end of each run: 424, 430,
-    435, 440, 445 MB. Not glibc: nothing.
+    435, 441, 446 MB. It costs ~15 ms for ~120 MB of freed heap blocks, while other threads'
+    ``malloc`` may wait on an arena's lock: call it only when the cell stands (a run ended).
+    Not glibc: nothing.
     """
     with contextlib.suppress(OSError, AttributeError):
         ctypes.CDLL(None).malloc_trim(0)
