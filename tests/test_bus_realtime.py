@@ -15,7 +15,7 @@ import sys
 import numpy as np
 from server.bus.realtime import fix_mmap_threshold, release_free_memory
 if sys.argv[1] == "fixed":
-    print(fix_mmap_threshold(), file=sys.stderr)
+    fix_mmap_threshold()
 def rss():
     with open("/proc/self/status") as f:
         return next(int(line.split()[1]) / 1024 for line in f if line.startswith("VmRSS"))

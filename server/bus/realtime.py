@@ -167,7 +167,7 @@ MMAP_THRESHOLD_BYTES = 128 * 1024
 (glibc's initial value, kept instead of raised)."""
 
 
-def fix_mmap_threshold(threshold: int = MMAP_THRESHOLD_BYTES) -> str:
+def fix_mmap_threshold(threshold: int = MMAP_THRESHOLD_BYTES) -> None:
     """Keep glibc's malloc from raising its mmap threshold, so that large freed blocks go back
     to the OS.
 
@@ -176,18 +176,11 @@ def fix_mmap_threshold(threshold: int = MMAP_THRESHOLD_BYTES) -> str:
     trace came from the heap, where the small objects allocated between them pin the freed
     space: the controller grew 447, 664, 810, 815, 992 MB over five rinse-dry runs, and 415,
     446, 451, 483, 488 MB with the threshold held. Not glibc (or no ``mallopt``): no change.
-
-    Returns:
-        What was done, for the logs.
     """
-    try:
+    with contextlib.suppress(OSError, AttributeError):
         mallopt = ctypes.CDLL(None).mallopt
-    except (OSError, AttributeError):
-        return "malloc: not glibc, left as it is"
-    mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
-    if mallopt(M_MMAP_THRESHOLD, threshold) != 1:
-        return "malloc: mmap threshold not set"
-    return f"malloc: blocks >= {threshold // 1024} KiB mapped on their own"
+        mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+        mallopt(M_MMAP_THRESHOLD, threshold)
 
 
 def release_free_memory() -> None:

@@ -61,7 +61,7 @@ class ControllerProcess:
 
     def __init__(self, args: argparse.Namespace) -> None:
         self.args = args
-        self.allocator = fix_mmap_threshold()  # recipe runs come and go for years
+        fix_mmap_threshold()  # recipe runs come and go for years
         params, _raw = load_robot_config(args.config)
         cell = load_cell_config(args.cell)
         credentials: dict[str, Any] = {}
