@@ -13,7 +13,7 @@ from agebot_core.kinematics import forward_kinematics
 from agebot_core.params import DEFAULT_PARAMS
 from agebot_core.units import joints_to_display, x_to_display
 from server.cli import simulate
-from server.controller.trace import TraceRecorder
+from server.controller.trace import TraceRecorder, csv_from_raw
 from server.recipes import RECIPES_DIR
 
 SMALL = """\
@@ -93,7 +93,7 @@ def test_a_small_recipe_runs_through_the_stack(tmp_path: Path) -> None:
     assert trace_path.read_text().startswith("t_s,")
 
 
-def test_trace_x_commanded_is_the_forward_kinematics_of_every_row() -> None:
+def test_trace_x_commanded_is_the_forward_kinematics_of_every_row(tmp_path: Path) -> None:
     # X commanded is computed in batch when the trace is read, from a wrist start per row
     rec = TraceRecorder(DEFAULT_PARAMS)
     q0 = np.array([0.6, 0.2, 1.0, 0.5, 0.060, 0.066, 0.0636])
@@ -113,3 +113,8 @@ def test_trace_x_commanded_is_the_forward_kinematics_of_every_row() -> None:
     np.testing.assert_allclose(rec.as_array()[:, cols], expected, atol=1e-9)
     np.testing.assert_allclose(table[:, 1:8], joints_to_display(np.array(rows)), rtol=1e-15)
     assert len(rec) == 8200 and (table[:, -7:] == 5).all()
+    # a recipe run's trace: rows dumped by the controller, the CSV made from them elsewhere
+    raw = rec.dump_raw(tmp_path / "run.raw")
+    assert raw.stat().st_size == 8200 * table.shape[1] * 8
+    csv = csv_from_raw(raw, tmp_path / "run.csv", DEFAULT_PARAMS)
+    assert csv.read_text(encoding="utf-8") == rec.to_csv() and not raw.exists()

@@ -9,12 +9,15 @@ Step mode runs one recipe step per ``recipes/step``.
 
 from __future__ import annotations
 
+import logging
 import multiprocessing
 import pickle
 import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import TimeoutError as FutureTimeout
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any
 
@@ -28,12 +31,14 @@ from agebot_core.recipe import RecipeError
 from agebot_core.recipe.compiler import CompiledRecipe, compile_recipe
 from server.api.validate import ApiError, flag, number, text
 from server.bus.realtime import background_worker, release_free_memory
+from server.controller.trace import TraceRecorder, csv_from_raw
 from server.recipes.loader import LoadedRecipe, load_recipe_located
 from server.store import Store
 
 Handler = Callable[[dict[str, Any]], dict[str, Any]]
 MAX_RUN_WAIT_S = 3 * 3600.0
 CHECK_TIMEOUT_S = 300.0
+log = logging.getLogger(__name__)
 
 
 def check_in_worker(text: str, source: str, params: RobotParams, cell: Cell,
@@ -228,8 +233,7 @@ class RecipeService:
             ctl.call(lambda: ctl.cmd_record(False))
             trace = ctl.last_trace
             if trace is not None:
-                self.trace_dir.mkdir(parents=True, exist_ok=True)
-                trace_path = str(trace.save(self.trace_dir / f"run-{run_id}.csv"))
+                trace_path = str(self._save_trace(trace, self.trace_dir / f"run-{run_id}.csv"))
         self.store.finish_run(run_id, outcome, cycle_time_s=motion.ended - motion.started,  # type: ignore[arg-type]
                               trace_path=trace_path,
                               detail={"error": motion.error,
@@ -237,6 +241,19 @@ class RecipeService:
         self._emit({"schema": "agebot.event/1", "t": time.time(), "kind": "recipe_done",
                     "recipe": name, "run": run_id, "outcome": outcome})
         release_free_memory()  # the run's feed tables are freed, its trace blocks replaced
+
+    def _save_trace(self, trace: TraceRecorder, path: Path) -> Path:
+        """Write a run's trace CSV: the rows are dumped here (GIL released), the CSV is made in
+        the worker process; in this process if the worker is gone."""
+        raw = trace.dump_raw(path.with_suffix(".raw"))
+        try:
+            return Path(self._pool.submit(csv_from_raw, raw, path, trace.params).result(
+                timeout=CHECK_TIMEOUT_S))
+        except (BrokenProcessPool, RuntimeError, FutureTimeout) as exc:
+            log.warning("trace of %s written in the controller's process: worker %s",
+                        path.name, type(exc).__name__)
+            raw.unlink(missing_ok=True)
+            return trace.save(path)
 
     def v_step(self, payload: dict[str, Any]) -> dict[str, Any]:
         with self._lock:

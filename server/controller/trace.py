@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import io
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TextIO
 
@@ -101,24 +101,22 @@ class TraceRecorder:
 
     def as_array(self) -> np.ndarray:
         """Rows in display units (mm, deg), shape (n, columns)."""
-        return _to_display(self._with_x_cmd(self._raw()))
+        return _to_display(_with_x_cmd(self._raw(), self.params))
 
-    def _with_x_cmd(self, raw: np.ndarray) -> np.ndarray:
-        """Fill the X commanded columns of ``raw`` (SI rows) from their commanded joints.
+    def dump_raw(self, path: Path | str) -> Path:
+        """Write the rows as they are (SI, X commanded still empty) to a binary file of
+        float64, block by block; :func:`csv_from_raw` makes the CSV from it in another process.
 
-        Where the wrist's Newton does not converge (never on a planned path), the row keeps
-        its start, as the controller's own X commanded would.
+        ``ndarray.tofile`` writes with the GIL released, so the 2 kHz loop beside it keeps
+        its cycle: formatting the CSV here (FK of every row, then text) took it from the loop
+        for 10-14 ms at a time at the end of each recipe run.
         """
-        if raw.shape[0] == 0:
-            return raw
-        cmd = raw[:, 1:8]
-        x, y, z, phi = sm_forward_xp(cmd[:, 0], cmd[:, 1], cmd[:, 2], cmd[:, 3], self.params,
-                                     ARRAY)
-        hint = raw[:, 19:22]
-        result = pm_forward_codes(cmd[:, 4:7], self.params, x0=hint)
-        ok = (np.asarray(result.status) == 0)[:, None]
-        raw[:, 15:22] = np.column_stack([x, y, z, phi, np.where(ok, result.x_p, hint)])
-        return raw
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with path.open("wb") as f:
+            for b, block in enumerate(self._blocks):
+                block[:min(BLOCK_ROWS, self._rows - b * BLOCK_ROWS)].tofile(f)
+        return path
 
     def to_csv(self) -> str:
         """The trace as CSV text (17 significant digits: every float round-trips)."""
@@ -127,19 +125,11 @@ class TraceRecorder:
         return buf.getvalue()
 
     def write_csv(self, out: TextIO) -> None:
-        """Write the CSV to ``out``, a chunk of rows at a time, giving the GIL back in between.
-
-        This runs in an API thread of the controller's process, beside the 2 kHz loop:
-        formatting float by float in Python, then writing one 11 MB string, held the loop up
-        for 200-450 ms at the end of a 10 s recipe run.
-        """
-        columns = trace_columns()
-        out.write(",".join(columns) + "\n")
-        fmt = ",".join(["%.17g"] * 36 + ["%d"] * (len(columns) - 36))
-        for start in range(0, self._rows, CSV_CHUNK_ROWS):
-            chunk = _to_display(self._with_x_cmd(self._raw(start, start + CSV_CHUNK_ROWS)))
-            np.savetxt(out, chunk, fmt=fmt)
-            time.sleep(0)  # let the loop thread take the GIL
+        """Write the CSV to ``out``, a chunk of rows at a time, giving the GIL back in between
+        (in the controller's process, beside the 2 kHz loop: formatting float by float, then
+        writing one 11 MB string, held the loop up for 200-450 ms after a 10 s run). A recipe
+        run's trace goes through :meth:`dump_raw` and :func:`csv_from_raw` instead."""
+        _write_rows(out, self._raw, self._rows, self.params)
 
     def save(self, path: Path | str) -> Path:
         """Write the CSV file."""
@@ -148,6 +138,48 @@ class TraceRecorder:
         with path.open("w", encoding="utf-8") as f:
             self.write_csv(f)
         return path
+
+
+def csv_from_raw(raw_path: Path | str, csv_path: Path | str,
+                 params: RobotParams = DEFAULT_PARAMS) -> Path:
+    """Write the CSV of a :meth:`TraceRecorder.dump_raw` file to ``csv_path`` and delete the
+    raw file (runs in the recipe worker process)."""
+    raw_path, csv_path = Path(raw_path), Path(csv_path)
+    rows = np.fromfile(raw_path, dtype=np.float64).reshape(-1, len(trace_columns()))
+    csv_path.parent.mkdir(parents=True, exist_ok=True)
+    with csv_path.open("w", encoding="utf-8") as f:
+        _write_rows(f, lambda start, stop: rows[start:stop].copy(), rows.shape[0], params)
+    raw_path.unlink()
+    return csv_path
+
+
+def _write_rows(out: TextIO, raw: Callable[[int, int], np.ndarray], count: int,
+                params: RobotParams) -> None:
+    """The CSV header and ``count`` rows; ``raw(start, stop)`` gives a copy of SI rows."""
+    columns = trace_columns()
+    out.write(",".join(columns) + "\n")
+    fmt = ",".join(["%.17g"] * 36 + ["%d"] * (len(columns) - 36))
+    for start in range(0, count, CSV_CHUNK_ROWS):
+        chunk = _to_display(_with_x_cmd(raw(start, start + CSV_CHUNK_ROWS), params))
+        np.savetxt(out, chunk, fmt=fmt)
+        time.sleep(0)  # in the controller's process: let the loop thread take the GIL
+
+
+def _with_x_cmd(raw: np.ndarray, params: RobotParams) -> np.ndarray:
+    """Fill the X commanded columns of ``raw`` (SI rows, in place) from their commanded joints.
+
+    Where the wrist's Newton does not converge (never on a planned path), the row keeps its
+    start, as the controller's own X commanded would.
+    """
+    if raw.shape[0] == 0:
+        return raw
+    cmd = raw[:, 1:8]
+    x, y, z, phi = sm_forward_xp(cmd[:, 0], cmd[:, 1], cmd[:, 2], cmd[:, 3], params, ARRAY)
+    hint = raw[:, 19:22]
+    result = pm_forward_codes(cmd[:, 4:7], params, x0=hint)
+    ok = (np.asarray(result.status) == 0)[:, None]
+    raw[:, 15:22] = np.column_stack([x, y, z, phi, np.where(ok, result.x_p, hint)])
+    return raw
 
 
 def _to_display(raw: np.ndarray) -> np.ndarray:

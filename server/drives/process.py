@@ -97,10 +97,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="lockstep with the controller, deterministic")
     ap.add_argument("--position", type=float, default=0.0,
                     help="initial position [mm or deg] (default 0)")
-    ap.add_argument("--period", type=float, default=4.0,
-                    help="real time: wake-up period of the play-out [ms] (default 4.0)")
-    ap.add_argument("--publish-every", type=int, default=8,
-                    help="real time: samples between two actuals (default 8 = 4 ms)")
+    ap.add_argument("--period", type=float, default=8.0,
+                    help="real time: wake-up period of the play-out [ms] (default 8.0)")
+    ap.add_argument("--publish-every", type=int, default=16,
+                    help="real time: samples between two actuals (default 16 = 8 ms)")
     ap.add_argument("--orphan-timeout", type=float, default=3.0,
                     help="seconds without a controller before exiting (default 3)")
     ap.add_argument("--startup-timeout", type=float, default=30.0,
@@ -331,7 +331,7 @@ class DriveProcess:
         next_wake = t0 + period_ns
         setpoints, controls = self._subs[0], self._subs[1]
         starved_ns = delay * SAMPLE_PERIOD_NS
-        last_ns = t0
+        planned_wake = t0
 
         def take_in() -> None:
             while (message := controls.try_recv()) is not None:
@@ -349,16 +349,16 @@ class DriveProcess:
         while not self.stop.is_set():
             take_in()
             now = time.monotonic_ns()
-            if now - last_ns > starved_ns:
-                # This process got no CPU for longer than its jitter buffer (a simulated
-                # drive shares the host): Zenoh's receive thread, starved with it, may still
+            if now - planned_wake > starved_ns:
+                # This process woke later than its jitter buffer (a simulated drive shares
+                # the host and got no CPU): Zenoh's receive thread, starved with it, may still
                 # hold frames the controller sent in time. Let it hand them over before
-                # they are counted missing, which would blame the controller.
+                # they are counted missing, which would blame the controller. (Measured from
+                # the planned wake-up, not the last one: the period itself is no starvation.)
                 self.starved += 1
                 time.sleep(0.001)
                 take_in()
                 now = time.monotonic_ns()
-            last_ns = now
             due = (now - t0) // SAMPLE_PERIOD_NS + 1 - clock
             if due > 0:
                 samples, present = playout.take(due, clock)
@@ -374,8 +374,10 @@ class DriveProcess:
             now = time.monotonic_ns()
             if next_wake - now > 0:
                 time.sleep((next_wake - now) * 1e-9)
+                planned_wake = next_wake
                 next_wake += period_ns
             else:
+                planned_wake = now
                 next_wake = now + period_ns
 
     def close(self) -> None:
