@@ -52,3 +52,52 @@ def test_freed_large_arrays_go_back_to_the_os_with_the_threshold_held() -> None:
 def test_trimming_gives_the_heap_back_after_large_arrays_are_freed() -> None:
     trimmed = _growth("trimmed")
     assert trimmed < 5.0, f"{trimmed:.1f} MB kept after freeing 160 MB of arrays and trimming"
+
+
+# Opens a Zenoh session inside realtime_zenoh_threads and prints the scheduling policy of each
+# of the process's threads (Zenoh's by name), then of a thread started afterwards and of a pool
+# worker that a SCHED_RR thread starts with leave_realtime_class as its initializer.
+SCHED_PROBE = """
+import os, threading
+from concurrent.futures import ThreadPoolExecutor
+from server.bus.realtime import leave_realtime_class, realtime_zenoh_threads
+from server.bus.zenoh_session import open_session
+try:
+    os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(1))
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+except PermissionError:
+    print("no-permission")
+    raise SystemExit
+with realtime_zenoh_threads(7):
+    session = open_session("peer")
+    pool = ThreadPoolExecutor(max_workers=1, initializer=leave_realtime_class)
+    worker = pool.submit(lambda: os.sched_getscheduler(0)).result()
+def policy(tid):
+    return os.sched_getscheduler(int(tid))
+for tid in os.listdir("/proc/self/task"):
+    name = open(f"/proc/self/task/{tid}/comm").read().strip()
+    print("thread", name, policy(tid))
+later = []
+t = threading.Thread(target=lambda: later.append(os.sched_getscheduler(0)))
+t.start(); t.join()
+print("main", os.sched_getscheduler(0), os.getpriority(os.PRIO_PROCESS, 0))
+print("later", later[0])
+print("worker", worker)
+session.close()
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux scheduling classes")
+def test_zenoh_threads_run_real_time_and_the_rest_of_the_process_does_not() -> None:
+    out = subprocess.run([sys.executable, "-c", SCHED_PROBE], capture_output=True, text=True,
+                         check=True, env={"PATH": "/usr/bin:/bin", "PYTHONPATH": "."}).stdout
+    if out.strip() == "no-permission":
+        pytest.skip("this user may not set SCHED_RR (the cell then runs at nice -20 only)")
+    lines = [line.split() for line in out.splitlines()]
+    zenoh_threads = {w[1]: int(w[2]) for w in lines if w[0] == "thread" and w[1] != "python"}
+    assert zenoh_threads, out
+    # SCHED_RESET_ON_FORK (used until session 10) left every Zenoh thread in SCHED_OTHER
+    assert all(p == 2 for p in zenoh_threads.values()), zenoh_threads  # SCHED_RR
+    values = {w[0]: [int(v) for v in w[1:]] for w in lines if w[0] != "thread"}
+    assert values["main"] == [0, -20], out  # back in CFS at nice -20
+    assert values["later"] == [0] and values["worker"] == [0], out

@@ -40,6 +40,7 @@ from server.api.validate import (
     vector,
 )
 from server.bus import codecs, keys
+from server.bus.realtime import leave_realtime_class
 from server.controller.controller import Controller, ControllerError
 from server.store import NAME_PATTERN, Store, StoreError
 
@@ -73,7 +74,9 @@ class ApiService:
         """verb -> (handler, needs the lease)."""
         self._register()
         self._prefix = keys.api_key(robot_id, "state").rsplit("/", 1)[0] + "/"
-        self._pool = ThreadPoolExecutor(max_workers=16, thread_name_prefix="agebot-api")
+        # started by the queryable's Zenoh thread (SCHED_RR): the workers plan in CFS
+        self._pool = ThreadPoolExecutor(max_workers=16, thread_name_prefix="agebot-api",
+                                        initializer=leave_realtime_class)
         self._queryable = session.declare_queryable(keys.api_wildcard(robot_id), self._on_query)
         self._watchdog = threading.Thread(target=self._watch_lease, daemon=True,
                                           name="agebot-lease")

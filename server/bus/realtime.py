@@ -16,12 +16,14 @@ its nice. Measured here with four busy loops in other sessions: the controller w
 processes also raise the weight of their autogroup (``/proc/self/autogroup``), which brings
 that p99 under 1 ms.
 
-Two kinds of thread are light and on the critical path, so they get a real-time class:
+The light threads on the critical path get a real-time class:
 
 - the controller's loop thread (:func:`make_loop_thread_realtime`, ``SCHED_FIFO``): it
   sleeps most of each 4 ms period. Its wake-up lateness fell from p99 4-15 ms to 0.2-0.6 ms
   beside two busy processes;
-- the router (``serve``, ``SCHED_RR``, about 20 % of a core): it forwards every frame.
+- every cell process's Zenoh threads (:func:`realtime_zenoh_threads`, ``SCHED_RR``; in
+  ``serve`` they are the router, about 20 % of a core): they forward every frame, and a Python
+  callback of theirs that waits on the run queue while it holds the GIL holds up the loop.
 
 Everything else (planning in the API threads, the HMI, recipe checks) stays in CFS, so the
 real-time classes stay far below the kernel's budget of 95 % of each CPU second.
@@ -36,6 +38,7 @@ import os
 import struct
 import threading
 import time
+from collections.abc import Iterator
 
 
 def make_realtime(priority: int = 10, mode: str = "nice") -> str:
@@ -43,8 +46,10 @@ def make_realtime(priority: int = 10, mode: str = "nice") -> str:
 
     Args:
         priority: ``SCHED_RR`` priority in mode ``rr``.
-        mode: ``nice`` (nice -20 and its autogroup) or ``rr`` (``SCHED_RR``, reset in
-            children); ``AGEBOT_SCHED`` (``nice``, ``rr`` or ``normal``) overrides it.
+        mode: ``nice`` (back in CFS if the thread was real-time, nice -20 and its autogroup)
+            or ``rr`` (``SCHED_RR``: threads and processes started from this thread inherit
+            it, so call it again with ``nice`` before starting processes);
+            ``AGEBOT_SCHED`` (``nice``, ``rr`` or ``normal``) overrides it.
 
     Returns:
         What was achieved, for the logs.
@@ -53,12 +58,12 @@ def make_realtime(priority: int = 10, mode: str = "nice") -> str:
     if mode == "normal":
         return "normal (AGEBOT_SCHED=normal)"
     if mode == "rr":
-        try:
-            policy = os.SCHED_RR | getattr(os, "SCHED_RESET_ON_FORK", 0)
-            os.sched_setscheduler(0, policy, os.sched_param(priority))
+        try:  # not SCHED_RESET_ON_FORK: that resets every new *thread* too (Zenoh's ran in CFS)
+            os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(priority))
             return f"SCHED_RR {priority}"
         except (AttributeError, OSError):
             pass
+    leave_realtime_class()  # a process started by a SCHED_RR thread inherits its class
     try:
         os.setpriority(os.PRIO_PROCESS, 0, -20)
     except (AttributeError, OSError):
@@ -138,8 +143,36 @@ def make_background(niceness: int = 0, own_session: bool = False) -> None:
         with contextlib.suppress(OSError):
             os.setsid()
             _set_autogroup_nice(0)
+    leave_realtime_class()
     with contextlib.suppress(AttributeError, OSError):
         os.setpriority(os.PRIO_PROCESS, 0, niceness)
+
+
+@contextlib.contextmanager
+def realtime_zenoh_threads(priority: int) -> Iterator[None]:
+    """``SCHED_RR`` at ``priority`` for the threads started inside (Zenoh's, as a session
+    opens); the calling thread is back at nice -20 in CFS afterwards.
+
+    Zenoh's threads are light and carry every frame; in CFS beside seven drive processes
+    they waited on the run queue (see the module docstring), and a Python callback of theirs
+    that held the GIL then held up the controller's ``SCHED_FIFO`` loop thread too.
+    """
+    make_realtime(priority, "rr")
+    try:
+        yield
+    finally:
+        make_realtime(mode="nice")
+
+
+def leave_realtime_class() -> None:
+    """Put the calling thread back in CFS (``SCHED_OTHER``) if it is in a real-time class.
+
+    The initializer of worker threads that a Zenoh callback starts (they would inherit
+    ``SCHED_RR``: planning must not run there).
+    """
+    with contextlib.suppress(AttributeError, OSError):
+        if os.sched_getscheduler(0) in (os.SCHED_RR, os.SCHED_FIFO):
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
 
 def background_worker() -> None:

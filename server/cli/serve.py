@@ -10,6 +10,7 @@ child, then the router.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import gc
 import json
 import math
@@ -30,7 +31,7 @@ from agebot_core.params import AXIS_NAMES
 from agebot_core.units import joints_to_display
 from server.bus import keys
 from server.bus.config import load_robot_config
-from server.bus.realtime import hold_cpu_wakeup_latency, make_realtime, quiet_gc
+from server.bus.realtime import hold_cpu_wakeup_latency, quiet_gc, realtime_zenoh_threads
 from server.bus.security import acl_config, credentials_for, load_profile, write_dictionary
 from server.bus.zenoh_session import open_session
 from server.cli.lifetime import SUPERVISOR_ENV
@@ -114,13 +115,9 @@ class Supervisor:
             argv += ["--secure", a.secure]
         return argv + list(extra)
 
-    def start(self) -> None:
+    def _open_sessions(self, secure: Any, credentials: dict[str, Any]) -> None:
+        """The embedded router (unless ``--connect``) and serve's own client session."""
         a = self.args
-        secure = load_profile(Path(a.secure)) if a.secure else None
-        credentials: dict[str, Any] = credentials_for(secure, "controller") if secure else {}
-        latency = hold_cpu_wakeup_latency()  # for the cell's lifetime (see realtime)
-        if not a.virtual_time:
-            make_realtime(30, "rr")  # the router carries every message of the cell
         if not a.connect:
             router_options: dict[str, Any] = {}
             if secure:
@@ -134,6 +131,15 @@ class Supervisor:
             print(f"agebot: Zenoh router on {', '.join(self.endpoints())}, {note}", flush=True)
         self.session = open_session("client", connect=self.endpoints(), **credentials)
         self.session.declare_queryable(keys.supervisor_key(a.robot_id, "restart"), self._on_restart)
+
+    def start(self) -> None:
+        a = self.args
+        secure = load_profile(Path(a.secure)) if a.secure else None
+        credentials: dict[str, Any] = credentials_for(secure, "controller") if secure else {}
+        latency = hold_cpu_wakeup_latency()  # for the cell's lifetime (see realtime)
+        rt = realtime_zenoh_threads(30) if not a.virtual_time else contextlib.nullcontext()
+        with rt:  # the router carries every message of the cell
+            self._open_sessions(secure, credentials)
         extra = ["--data-dir", a.data_dir]
         if a.cell:
             extra += ["--cell", a.cell]

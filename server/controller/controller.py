@@ -220,7 +220,6 @@ class Controller:
         self._segment = -1
         self.outputs: dict[str, str] = {}
         """Cell outputs set by recipes (``spray``, ``air``, ...): ``on``/``off``."""
-        self.scheduling = "normal"
         """How the loop thread is scheduled (SCHED_RR where allowed)."""
 
     # -- thread plumbing --------------------------------------------------------------------

@@ -8,6 +8,7 @@ Hosts the motion controller, the Zenoh API and the store of one robot. Publishes
 from __future__ import annotations
 
 import argparse
+import contextlib
 import faulthandler
 import gc
 import json
@@ -28,7 +29,7 @@ from server.api.service import ApiService
 from server.api.validate import ApiError
 from server.bus import keys
 from server.bus.config import load_cell_config, load_robot_config
-from server.bus.realtime import fix_mmap_threshold, make_realtime, quiet_gc
+from server.bus.realtime import fix_mmap_threshold, quiet_gc, realtime_zenoh_threads
 from server.bus.zenoh_session import open_session
 from server.cli.lifetime import watch_supervisor
 from server.controller.controller import STATE_PERIOD_S, Controller
@@ -69,10 +70,11 @@ class ControllerProcess:
             from server.bus.security import credentials_for, load_profile
 
             credentials = credentials_for(load_profile(Path(args.secure)), "controller")
-        if not args.virtual_time:
-            self.scheduling = make_realtime(20)  # Zenoh's threads inherit it
-        self.session = open_session("client", connect=args.connect or ["tcp/127.0.0.1:7447"],
-                                    **credentials)
+        rt = realtime_zenoh_threads(20) if not args.virtual_time else contextlib.nullcontext()
+        with rt:  # the loop thread gets SCHED_FIFO of its own, the API threads stay in CFS
+            self.session = open_session("client",
+                                        connect=args.connect or ["tcp/127.0.0.1:7447"],
+                                        **credentials)
         self.store = Store(Path(args.data_dir))
         interrupted = self.store.mark_interrupted_runs()
         self.store.audit("controller_start", who="controller",

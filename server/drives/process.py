@@ -36,6 +36,7 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # tiny matrices: threads only cost
 
 import argparse
+import contextlib
 import gc
 import logging
 import math
@@ -59,7 +60,7 @@ from server.bus.codecs import (
     decode_setpoint,
     encode_actual,
 )
-from server.bus.realtime import make_realtime, quiet_gc
+from server.bus.realtime import quiet_gc, realtime_zenoh_threads
 from server.bus.zenoh_session import DEFAULT_ENDPOINT, SessionConfigError, open_session
 from server.drives.drive import Drive, State
 from server.drives.params import (
@@ -426,10 +427,10 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_USAGE
         user, password = cred["user"], cred["password"]
     try:
-        if not args.virtual_time:
-            make_realtime(15)  # before the session opens: Zenoh's threads inherit it
-        session = open_session("client", connect=args.connect or [DEFAULT_ENDPOINT],
-                               user=user, password=password)
+        rt = realtime_zenoh_threads(15) if not args.virtual_time else contextlib.nullcontext()
+        with rt:  # the drive's own loop stays at nice -20 in CFS
+            session = open_session("client", connect=args.connect or [DEFAULT_ENDPOINT],
+                                   user=user, password=password)
     except SessionConfigError as exc:
         print(f"agebot drive: {exc}", file=sys.stderr)
         return EXIT_USAGE

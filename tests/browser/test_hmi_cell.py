@@ -170,6 +170,14 @@ def _diag(hmi: HmiApp, robot: Any) -> str:
     return f"HMI sent {sent}; cell does not answer"
 
 
+def _run_diag(robot: Any) -> str:
+    """The last run, the alarms, the loop's lateness and each drive's late samples."""
+    s = _state(robot)
+    late = {d["axis"]: (d["late"], d["underruns"]) for d in s["drives"]}
+    return (f"last run {robot.recipe_runs()[:1]}, alarms {s['alarms'][-2:]}, loop "
+            f"{s['loop']}, drives (late, underruns) {late}")
+
+
 def _jogging(robot: Any) -> bool:
     s = _state(robot)
     return s["program"]["kind"] == "jog" and abs(s["joint_velocities"][0]) > 1.0
@@ -302,13 +310,13 @@ def test_a_good_recipe_runs_with_progress_shown(url: str, robot: Any, open_page:
             seen.append(float(el.get_attribute("data-progress") or 0.0))
         return len(seen) > 0 and max(seen) > 0.0
 
-    wait_for(progressed, timeout=60.0, what=lambda: f"progress above 0 % (seen {seen[-3:]}, "
-             f"last run {robot.recipe_runs()[:1]}, alarms {_state(robot)['alarms'][-2:]})")
+    wait_for(progressed, timeout=60.0,
+             what=lambda: f"progress above 0 % (seen {seen[-3:]}, {_run_diag(robot)})")
     assert "step" in page.locator(".ag-progress").first.inner_text()
     wait_for(lambda: robot.recipe_runs()[0].get("outcome") != "running", timeout=120.0,
              what="the end of the recipe run")
     runs = robot.recipe_runs()
-    assert runs[0].get("outcome") == "completed", runs[:1]
+    assert runs[0].get("outcome") == "completed", _run_diag(robot)
     assert runs[0].get("recipe_name") == "hmi-short"
 
 
