@@ -149,14 +149,18 @@ def make_background(niceness: int = 0, own_session: bool = False) -> None:
 
 
 @contextlib.contextmanager
-def realtime_zenoh_threads(priority: int) -> Iterator[None]:
+def realtime_zenoh_threads(priority: int, enabled: bool = True) -> Iterator[None]:
     """``SCHED_RR`` at ``priority`` for the threads started inside (Zenoh's, as a session
-    opens); the calling thread is back at nice -20 in CFS afterwards.
+    opens); the calling thread is back at nice -20 in CFS afterwards. ``enabled=False``
+    (virtual time) changes nothing.
 
     Zenoh's threads are light and carry every frame; in CFS beside seven drive processes
     they waited on the run queue (see the module docstring), and a Python callback of theirs
     that held the GIL then held up the controller's ``SCHED_FIFO`` loop thread too.
     """
+    if not enabled:
+        yield
+        return
     make_realtime(priority, "rr")
     try:
         yield

@@ -10,7 +10,6 @@ child, then the router.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import gc
 import json
 import math
@@ -137,8 +136,7 @@ class Supervisor:
         secure = load_profile(Path(a.secure)) if a.secure else None
         credentials: dict[str, Any] = credentials_for(secure, "controller") if secure else {}
         latency = hold_cpu_wakeup_latency()  # for the cell's lifetime (see realtime)
-        rt = realtime_zenoh_threads(30) if not a.virtual_time else contextlib.nullcontext()
-        with rt:  # the router carries every message of the cell
+        with realtime_zenoh_threads(30, enabled=not a.virtual_time):  # the router: every message
             self._open_sessions(secure, credentials)
         extra = ["--data-dir", a.data_dir]
         if a.cell:

@@ -220,7 +220,6 @@ class Controller:
         self._segment = -1
         self.outputs: dict[str, str] = {}
         """Cell outputs set by recipes (``spray``, ``air``, ...): ``on``/``off``."""
-        """How the loop thread is scheduled (SCHED_RR where allowed)."""
 
     # -- thread plumbing --------------------------------------------------------------------
     def start(self) -> None:

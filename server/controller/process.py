@@ -8,7 +8,6 @@ Hosts the motion controller, the Zenoh API and the store of one robot. Publishes
 from __future__ import annotations
 
 import argparse
-import contextlib
 import faulthandler
 import gc
 import json
@@ -70,8 +69,8 @@ class ControllerProcess:
             from server.bus.security import credentials_for, load_profile
 
             credentials = credentials_for(load_profile(Path(args.secure)), "controller")
-        rt = realtime_zenoh_threads(20) if not args.virtual_time else contextlib.nullcontext()
-        with rt:  # the loop thread gets SCHED_FIFO of its own, the API threads stay in CFS
+        # the loop thread gets SCHED_FIFO of its own, the API's workers stay in CFS
+        with realtime_zenoh_threads(20, enabled=not args.virtual_time):
             self.session = open_session("client",
                                         connect=args.connect or ["tcp/127.0.0.1:7447"],
                                         **credentials)

@@ -36,7 +36,6 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # tiny matrices: threads only cost
 
 import argparse
-import contextlib
 import gc
 import logging
 import math
@@ -427,8 +426,7 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_USAGE
         user, password = cred["user"], cred["password"]
     try:
-        rt = realtime_zenoh_threads(15) if not args.virtual_time else contextlib.nullcontext()
-        with rt:  # the drive's own loop stays at nice -20 in CFS
+        with realtime_zenoh_threads(15, enabled=not args.virtual_time):  # the loop stays in CFS
             session = open_session("client", connect=args.connect or [DEFAULT_ENDPOINT],
                                    user=user, password=password)
     except SessionConfigError as exc:
