@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -191,21 +192,46 @@ def test_override_and_stop_never_breach_a_limit(case: tuple[object, object],
         assert np.abs(pos[-1] - inverse_kinematics(geo.end_x)).max() < 1e-9  # type: ignore
 
 
+SHORT_END = X0 + np.array([0.0, 0.0, 0.07, 0.0, 0.0, 0.0, 0.0])
+"""End of a 70 mm line, so short that the feed is still speeding up when it is stopped."""
+
+
+def _edge_cycle(brake: Callable[[Interpolator], None]) -> int:
+    """The first cycle at which ``brake`` (a stop or an override of 0), asked while speeding up
+    on the short line, brings the robot to rest on the line's end and not short of it: the
+    fastest brake from there ends right at the end (bisection over the cycle)."""
+    target = inverse_kinematics(SHORT_END)
+
+    def rests_on_end(k: int) -> bool:
+        ip = _start()
+        ip.load([Lin(tuple(SHORT_END), speed=1.0)])
+        pos, *_ = _run(ip, 3000, {k: lambda: brake(ip), 2999: lambda: None})
+        return bool(np.abs(pos[-1] - target).max() < 1e-9)
+
+    lo, hi = 1, 1000
+    assert not rests_on_end(lo) and rests_on_end(hi)
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        lo, hi = (lo, mid) if rests_on_end(mid) else (mid, hi)
+    return hi
+
+
 def test_a_stop_whose_brake_ends_at_the_end_of_the_path_lands_on_it() -> None:
     """A stop asked while speeding up on a short line: the fastest brake ends right at the end.
 
-    B holds on its grid only, so this brake ended 76 µm past the end, where the path stops
+    B holds on its grid only, so such a brake ended 76 µm past the end, where the path stops
     short: a 389 % acceleration spike on d1 (found by the property below in CI). The stop now
-    lands on the end exactly, in limits.
+    lands on the end exactly, in limits. The cycle of that stop depends on the feed's profile,
+    so it is searched for.
     """
-    end = X0 + np.array([0.0, 0.0, 0.07, 0.0, 0.0, 0.0, 0.0])
+    k = _edge_cycle(lambda ip: ip.stop())
     ip = _start()
-    ip.load([Lin(tuple(end), speed=1.0)])
-    pos, vel, acc, status, _ = _run(ip, 4000, {223: ip.stop})
+    ip.load([Lin(tuple(SHORT_END), speed=1.0)])
+    pos, vel, acc, status, _ = _run(ip, 4000, {k: ip.stop})
     assert InterpStatus.STOPPING in status and status[-1] == InterpStatus.IDLE
     _assert_limits(pos, vel, acc)
-    assert np.abs(pos[-1] - inverse_kinematics(end)).max() < 1e-9
-    assert _path_error(_tcp(pos), line_path(X0, end)) <= 10e-6
+    assert np.abs(pos[-1] - inverse_kinematics(SHORT_END)).max() < 1e-9
+    assert _path_error(_tcp(pos), line_path(X0, SHORT_END)) <= 10e-6
 
 
 def test_a_hold_by_override_0_whose_brake_ends_at_the_end_of_the_path_lands_on_it() -> None:
@@ -213,15 +239,15 @@ def test_a_hold_by_override_0_whose_brake_ends_at_the_end_of_the_path_lands_on_i
     the end. Only stops landed there, so this brake left B's grid and ended 75 µm past the
     end (a 389 % acceleration spike on d1, found by the property below in CI).
     """
-    end = X0 + np.array([0.0, 0.0, 0.07, 0.0, 0.0, 0.0, 0.0])
+    k = _edge_cycle(lambda ip: ip.set_override(0.0))
     ip = _start()
-    ip.load([Lin(tuple(end), speed=1.0)])
-    pos, vel, acc, status, _ = _run(ip, 4000, {223: lambda: ip.set_override(0.0),
-                                               1000: lambda: ip.set_override(1.0)})
+    ip.load([Lin(tuple(SHORT_END), speed=1.0)])
+    pos, vel, acc, status, _ = _run(ip, 4000, {k: lambda: ip.set_override(0.0),
+                                               k + 800: lambda: ip.set_override(1.0)})
     assert status[-1] == InterpStatus.IDLE
     _assert_limits(pos, vel, acc)
-    assert np.abs(pos[-1] - inverse_kinematics(end)).max() < 1e-9
-    assert _path_error(_tcp(pos), line_path(X0, end)) <= 10e-6
+    assert np.abs(pos[-1] - inverse_kinematics(SHORT_END)).max() < 1e-9
+    assert _path_error(_tcp(pos), line_path(X0, SHORT_END)) <= 10e-6
 
 
 def test_pause_holds_on_the_path_and_resume_reaches_the_target() -> None:

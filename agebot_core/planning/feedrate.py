@@ -1246,19 +1246,17 @@ class FeedrateGenerator:
         def state(j: float) -> tuple[float, float, float]:
             return s + v * dt + a * dt2 + j * dt3, v + a * dt + j * dt2, a + j * dt
 
-        if self._safe(*state(j_lo)):
-            lo, hi = j_lo, j_hi
-            # (none to choose between when the window is closed: braking at the acceleration
-            # limit, the common case on a brake along B; 6 halvings leave 1/64 of the window,
-            # under 1e-7 m/s of speed a cycle: 10 took 14 us more a cycle on a brake along B
-            # and the reference paths no less time)
-            for _ in range(6 if hi - lo > 1e-6 * jerk else 0):
-                mid = 0.5 * (lo + hi)
-                if self._safe(*state(mid)):
-                    lo = mid
-                else:
-                    hi = mid
-        else:
+        # bisection of [j_lo, j_hi] for the largest safe jerk; j_lo itself (braking at the
+        # acceleration limit, the common case on a brake along B) is only tested when no
+        # jerk above it was safe
+        lo, hi = j_lo, j_hi
+        for _ in range(SAFE_JERK_HALVINGS if hi - lo > 1e-6 * jerk else 0):
+            mid = 0.5 * (lo + hi)
+            if self._safe(*state(mid)):
+                lo = mid
+            else:
+                hi = mid
+        if lo == j_lo and not self._safe(*state(j_lo)):
             # (with a little less than the jerk limit: the next cycles' may be lower)
             jg = 0.97 * jerk
             lo = j_lo
@@ -1284,6 +1282,15 @@ class FeedrateGenerator:
         k = max(self.override, 1e-3)
         return self.table.nominal_time * frac / k
 
+
+SAFE_JERK_HALVINGS = 1
+"""Halvings of the jerk window in :meth:`FeedrateGenerator._largest_safe` (run when the ruckig
+step is not safe: a fifth of the cycles on the reference paths); each costs a safety test of
+about 7 us. Measured on the reference paths of ``bench/planning.py`` with 0, 1, 2 and 6
+halvings: the total duration stayed within 0.05 s of 17.3 s; the cycle p99 was 91-95, 98-116,
+103-130 and 133-158 us (p50 55-64 us as the host's load varied); the mean change of the path
+jerk from one cycle to the next was 8.6, 7.2, 6.8 and 5.5 % of its peak. Finer halving makes
+the jerk smoother but no faster, so one halving is kept."""
 
 SELECT_DT = 0.002
 """Cycle [s] of the feed simulations that pick the reserve at U in :func:`build_table`."""

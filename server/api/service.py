@@ -52,6 +52,8 @@ MAX_WAIT_S = 3600.0
 INLINE_VERBS = frozenset({"state", "alarms"})
 """Verbs answered on Zenoh's callback thread, without the hop to a worker: they only copy the
 last state snapshot (one thread wake-up less on the way of ``api/state``)."""
+STATE_REPLY = '{{"ok": true, "state": {}}}'
+"""``api/state``'s reply around :meth:`ApiService.state_json` (not encoded again per query)."""
 
 
 class ApiService:
@@ -72,6 +74,8 @@ class ApiService:
         self.lease = ControlLease(on_expire=self._lease_expired)
         self.handlers: dict[str, tuple[Handler, bool]] = {}
         """verb -> (handler, needs the lease)."""
+        self._state_json: tuple[int, str | None, str] | None = None
+        """(snapshot number, holder, JSON) of the last :meth:`state_json`."""
         self._register()
         self._prefix = keys.api_key(robot_id, "state").rsplit("/", 1)[0] + "/"
         # started by the queryable's Zenoh thread (SCHED_RR): the workers plan in CFS
@@ -129,9 +133,12 @@ class ApiService:
 
     def _answer(self, query: zenoh.Query, verb: str, raw: bytes) -> None:
         reply = self.dispatch(verb, raw)
+        if verb == "state" and reply["ok"]:
+            text = STATE_REPLY.format(reply["state"])
+        else:
+            text = json.dumps(reply, allow_nan=False, default=_json_default)
         try:
-            query.reply(query.key_expr, json.dumps(reply, allow_nan=False,
-                                                   default=_json_default))
+            query.reply(query.key_expr, text)
         finally:
             query.drop()
 
@@ -172,9 +179,26 @@ class ApiService:
 
     # -- cell state and control -------------------------------------------------------------
     def v_state(self, payload: dict[str, Any]) -> dict[str, Any]:
-        state = self.ctl.latest_state() or dict(self.ctl.call(self.ctl.state_payload))
-        state["control"] = {"holder": self.lease.holder()}
-        return {"state": state}
+        """``{"state": <JSON text>}``: :meth:`_answer` puts the text in the reply as it is."""
+        return {"state": self.state_json()}
+
+    def state_json(self) -> str:
+        """The last state snapshot with the control holder, as JSON text.
+
+        Encoded once per snapshot and holder: the state publication and every ``api/state``
+        query until the next snapshot (20 ms) send the same text.
+        """
+        number, snapshot = self.ctl.numbered_state()
+        holder = self.lease.holder()
+        cached = self._state_json
+        if cached is not None and cached[:2] == (number, holder):
+            return cached[2]
+        state = {**(snapshot or self.ctl.call(self.ctl.state_payload)),
+                 "control": {"holder": holder}}
+        text = json.dumps(state, allow_nan=False, default=_json_default)
+        if snapshot:
+            self._state_json = (number, holder, text)
+        return text
 
     def v_alarms(self, payload: dict[str, Any]) -> dict[str, Any]:
         return {"alarms": self.ctl.latest_state().get("alarms", [])}

@@ -210,6 +210,7 @@ class Controller:
         self.snapshot_made = threading.Event()
         """Set by the loop thread with every new snapshot (the publisher waits for it)."""
         self._snapshot: dict[str, Any] = {}
+        self._snapshot_seq = 0
         self._wake_lateness: list[float] = []
         self._loop_stats_at = -math.inf
         self._jitter: dict[str, Any] = {}
@@ -269,6 +270,11 @@ class Controller:
         with self._snapshot_lock:
             return dict(self._snapshot)
 
+    def numbered_state(self) -> tuple[int, dict[str, Any]]:
+        """``(number, snapshot)``: the number grows with each new snapshot; read-only dict."""
+        with self._snapshot_lock:
+            return self._snapshot_seq, self._snapshot
+
     def current_joints(self) -> np.ndarray:
         """The commanded joints [m, rad] (thread-safe copy)."""
         return self.cmd.copy()
@@ -280,6 +286,7 @@ class Controller:
             payload = self.state_payload()
             with self._snapshot_lock:
                 self._snapshot = payload
+                self._snapshot_seq += 1
             self.snapshot_made.set()
 
     # -- events and alarms ------------------------------------------------------------------

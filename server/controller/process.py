@@ -148,10 +148,8 @@ class ControllerProcess:
             # again every period, so that watchers still see a cell whose loop stalled
             made.wait(STATE_PERIOD_S)
             made.clear()
-            state = self.controller.latest_state()
-            if state:
-                state["control"] = {"holder": self.api.lease.holder()}
-                self._state_pub.put(json.dumps(state, allow_nan=False, default=float))
+            if self.controller.numbered_state()[1]:
+                self._state_pub.put(self.api.state_json())
         return 0
 
     def close(self) -> None:

@@ -112,6 +112,22 @@ def test_bad_json_unknown_verb_and_nan(robot: Agebot) -> None:
     assert "NaN" in nan["error"]
 
 
+def test_state_is_never_older_than_a_command_or_the_holder(robot: Agebot) -> None:
+    # the reply is encoded once per snapshot and holder (ApiService.state_json): a new holder
+    # and the result of a command must show in the very next query, and a bad payload is
+    # still refused
+    robot.acquire()
+    assert robot.state()["control"]["holder"] == "pytest"
+    for percent in (37.0, 100.0):
+        robot.set_override(percent)
+        assert robot.state()["override"] == pytest.approx(percent)
+    robot.release()
+    assert robot.state()["control"]["holder"] is None
+    bad = raw(robot, "state", b"[1, 2]")
+    validate_error(bad)
+    assert "must be a JSON object" in bad["error"]
+
+
 def test_motion_needs_the_lease_and_names_the_holder(cell: Cell, robot: Agebot) -> None:
     with pytest.raises(AgebotApiError, match="nobody holds it"):
         robot.enable()
