@@ -92,6 +92,17 @@ VIRTUAL_TIMEOUT_S = 2.0
 """Virtual time: a drive that does not answer a frame within this wall time is lost [s]."""
 ENABLE_TIMEOUT_S = 3.0
 """Each step of the enable sequence must be reached within this time [s]."""
+STATE_DECIMALS = 6
+"""Decimals of the state's numbers in display units (1 nm, 1 µdeg, 1 µA, 1 µs): finer than
+any encoder, and the JSON that every watcher decodes 50 times a second stays short (an
+enabled cell's state: 3.2 KB of 17-digit floats before)."""
+
+
+def _rounded(values: np.ndarray) -> list[float]:
+    """``values`` rounded to :data:`STATE_DECIMALS`, as a list for JSON."""
+    return (np.round(values, STATE_DECIMALS) + 0.0).tolist()  # (+ 0.0: no "-0.0")
+
+
 STATE_PERIOD_S = 0.02
 """State publication period [s] (50 Hz)."""
 STANDSTILL = 1e-9
@@ -972,9 +983,9 @@ class Controller:
             self._loop_stats_at = now
             late = np.array(self._wake_lateness[-5000:]) * 1e6
             self._jitter = {
-                "jitter_p50_us": float(np.percentile(late, 50)) if late.size else None,
-                "jitter_p99_us": float(np.percentile(late, 99)) if late.size else None,
-                "jitter_max_us": float(late.max()) if late.size else None,
+                "jitter_p50_us": round(float(np.percentile(late, 50)), 3) if late.size else None,
+                "jitter_p99_us": round(float(np.percentile(late, 99)), 3) if late.size else None,
+                "jitter_max_us": round(float(late.max()), 3) if late.size else None,
                 "wakeups": int(late.size)}
         return {"samples": self.sample, "frames": self.frames, **self._jitter}
 
@@ -989,6 +1000,9 @@ class Controller:
         drives = []
         for lk, scale in zip(self.link.links, DISPLAY_SCALE, strict=True):
             a = lk.actual
+            pos, vel, cur, fe = (_rounded(np.array([a.position * scale, a.velocity * scale,
+                                                    a.current, a.following_error * scale]))
+                                 if a else (None, None, None, None))
             drives.append({
                 "axis": lk.axis,
                 "alive": bool(lk.alive),
@@ -996,10 +1010,10 @@ class Controller:
                 "statusword": a.statusword if a else 0,
                 "fault": None if a is None or a.fault == codecs.FaultCode.NONE else a.fault.text,
                 "fault_code": int(a.fault) if a else 0,
-                "position": a.position * scale if a else None,
-                "velocity": a.velocity * scale if a else None,
-                "current": a.current if a else None,
-                "following_error": a.following_error * scale if a else None,
+                "position": pos,
+                "velocity": vel,
+                "current": cur,
+                "following_error": fe,
                 "underruns": a.underruns if a else 0,
                 "late": a.late if a else 0,
             })
@@ -1027,17 +1041,17 @@ class Controller:
         program["outputs"] = dict(self.outputs)
         return {
             "schema": "agebot.state/1",
-            "t": self.now,
+            "t": round(self.now, STATE_DECIMALS),
             "robot_id": self.robot_id,
             "mode": "manual" if self.manual else "auto",
             "state": self.state.value,
             "units": {"length": "mm", "angle": "deg", "time": "s", "current": "A"},
-            "joints": joints_to_display(self.act).tolist(),
-            "joints_cmd": joints_to_display(self.cmd).tolist(),
-            "joint_velocities": joints_to_display(self.act_vel).tolist(),
-            "X": x_act.tolist(),
-            "X_cmd": x_to_display(self.x_cmd).tolist(),
-            "tcp": {"position": (pose[:3, 3] * 1000).tolist(), "rotation_xyz": rot.tolist()},
+            "joints": _rounded(joints_to_display(self.act)),
+            "joints_cmd": _rounded(joints_to_display(self.cmd)),
+            "joint_velocities": _rounded(joints_to_display(self.act_vel)),
+            "X": _rounded(x_act),
+            "X_cmd": _rounded(x_to_display(self.x_cmd)),
+            "tcp": {"position": _rounded(pose[:3, 3] * 1000), "rotation_xyz": _rounded(rot)},
             "elbow": self.elbow,
             "override": self.override * 100.0,
             "estop": self.state == CellState.ESTOP,
