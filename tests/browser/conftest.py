@@ -93,7 +93,8 @@ def browser() -> Iterator[Any]:
 def open_page(browser: Any, request: pytest.FixtureRequest) -> Iterator[Callable[..., Any]]:
     """``open_page(url)``: a new browser context and page on ``url`` with the HMI loaded.
 
-    On failure every page still open gets a screenshot in ``test-artifacts/browser``.
+    On failure, an expected one (xfail) too, every page still open gets a screenshot in
+    ``test-artifacts/browser``, beside the failure's text (``<test>.txt``).
     """
     contexts: list[Any] = []
     pages: list[Any] = []
@@ -110,10 +111,13 @@ def open_page(browser: Any, request: pytest.FixtureRequest) -> Iterator[Callable
         return page
 
     yield open_
-    failed = getattr(request.node, "rep_call", None)
-    if failed is not None and failed.failed:
+    report = getattr(request.node, "rep_call", None)
+    # an expected failure (xfail) hides its message from the summary: keep it with the pictures
+    expected = report is not None and report.skipped and hasattr(report, "wasxfail")
+    if report is not None and (report.failed or expected):
         ARTIFACTS.mkdir(parents=True, exist_ok=True)
         name = re.sub(r"[^A-Za-z0-9_.-]+", "_", request.node.nodeid)
+        (ARTIFACTS / f"{name}.txt").write_text(str(report.longrepr), encoding="utf-8")
         for k, page in enumerate(pages):
             try:
                 if not page.is_closed():
