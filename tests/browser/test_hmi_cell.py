@@ -289,8 +289,31 @@ def test_a_malformed_recipe_shows_its_line_and_changes_nothing(url: str, robot: 
     assert robot.list_recipes() == before
 
 
+HOME = (600.0, 0.0, 60.0, 30.0, 63.639, 63.639, 63.639)
+"""hmi-short's home [mm, deg], clear of every wall."""
+
+
+def _home(robot: Any) -> None:
+    """PTP to :data:`HOME` through the API, then give control back.
+
+    The jog tests before leave d1 where their holds ended; in two fresh-clone runs the part then
+    overlapped the washing chamber's exit wall, and the check rightly refused the recipe's
+    first PTP ("collision ... at t = 0.000 s into the ptp").
+    """
+    robot.acquire()
+    try:
+        if _state(robot)["state"] in ("estop", "error_stop"):
+            robot.reset()
+        if _state(robot)["state"] == "disabled":
+            robot.enable()
+        robot.move_ptp(HOME, speed=0.5)
+    finally:
+        robot.release()
+
+
 @LOAD_SENSITIVE
 def test_a_good_recipe_runs_with_progress_shown(url: str, robot: Any, open_page: Any) -> None:
+    _home(robot)
     page = open_page(url)
     _operate(page, robot)
     open_tab(page, "Recipes")
