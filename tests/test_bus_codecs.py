@@ -60,8 +60,8 @@ def test_setpoint_errors() -> None:
     good = codecs.encode_setpoint(1, 0, 0, np.zeros((2, 3)))
     with pytest.raises(CodecError, match=r"samples shape = \(0, 3\) must be \(n, 3\)"):
         codecs.encode_setpoint(1, 0, 0, np.zeros((0, 3)))
-    with pytest.raises(CodecError, match=r"samples shape = \(65, 3\)"):
-        codecs.encode_setpoint(1, 0, 0, np.zeros((65, 3)))
+    with pytest.raises(CodecError, match=r"samples shape = \(241, 3\)"):
+        codecs.encode_setpoint(1, 0, 0, np.zeros((241, 3)))
     with pytest.raises(CodecError, match="samples must be finite"):
         codecs.encode_setpoint(1, 0, 0, np.array([[0.0, math.nan, 0.0]]))
     with pytest.raises(CodecError, match=r"first_sample = 9223372036854775808"):
@@ -70,7 +70,7 @@ def test_setpoint_errors() -> None:
         codecs.decode_setpoint(good[:10])
     with pytest.raises(CodecError, match="setpoint version = 2 is not 1"):
         codecs.decode_setpoint(b"\x02" + good[1:])
-    with pytest.raises(CodecError, match=r"setpoint count = 0 is outside 1\.\.64"):
+    with pytest.raises(CodecError, match=r"setpoint count = 0 is outside 1\.\.240"):
         codecs.decode_setpoint(good[:1] + b"\x00" + good[2:])
     with pytest.raises(CodecError, match="setpoint length = 71 bytes, expected 72 for count"):
         codecs.decode_setpoint(good[:-1])

@@ -87,9 +87,11 @@ VERSION = 1
 """Version byte of every drive-bus payload."""
 MAX_SAMPLES = 8
 """Most samples in one real-time setpoint frame (4 ms, DESIGN.md section 6)."""
-MAX_VIRTUAL_SAMPLES = 64
-"""Most samples in one frame in virtual time (32 ms): larger frames spread the lockstep round
-trip through Zenoh over more simulated time. The decoder accepts up to this many."""
+MAX_VIRTUAL_SAMPLES = 240
+"""Most samples in one frame in virtual time (120 ms; the header's count is one byte): larger
+frames spread the lockstep round trip through Zenoh over more simulated time. The degreasing
+example over Zenoh ran at 2.9x real time with 64-sample frames and 5.0x with 240, where the
+controller waited for the drives' answers 40 % of its time. The decoder accepts up to this many."""
 SAMPLE_PERIOD_NS = 500_000
 """Period of the setpoint samples [ns] (2 kHz)."""
 

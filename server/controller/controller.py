@@ -70,7 +70,8 @@ DT = 0.0005
 FRAME_SAMPLES_RT = 8
 """Samples per frame in real time (a frame every 4 ms, the most DESIGN.md allows)."""
 FRAME_SAMPLES_VT = codecs.MAX_VIRTUAL_SAMPLES
-"""Samples per frame in virtual time (32 ms: one lockstep round trip costs ~1.5 ms)."""
+"""Samples per frame in virtual time (120 ms): one lockstep round trip with the drives costs
+several ms of wall time, so the frame is as long as the bus allows."""
 LOOP_PRIORITY = 40
 """``SCHED_FIFO`` priority of the real-time loop thread (above the router's ``SCHED_RR`` 30)."""
 LEAD_SAMPLES = 48
