@@ -60,7 +60,7 @@ def test_trace_analysis_finds_following_errors_and_violations() -> None:
         ferr = np.zeros(7)
         ferr[2] = 1e-4 * np.sin(k / 50)
         rec.measured(cmd, np.zeros(3), np.zeros(7), ferr, np.full(7, 5))
-        rec.add(k * 0.0005, cmd)
+        rec.add(np.array([k * 0.0005]), cmd[None])
     out = simulate.analyse_trace(rec.to_csv(), DEFAULT_PARAMS)
     assert out["samples"] == 400 and out["duration_s"] == pytest.approx(0.1995)
     assert out["limit_violations"] == 0
@@ -71,7 +71,7 @@ def test_trace_analysis_finds_following_errors_and_violations() -> None:
         cmd = q0.copy()
         cmd[0] += 2.0 * k * 0.0005  # 2 m/s: over the 1.5 m/s of d1
         fast.measured(cmd, np.zeros(3), np.zeros(7), np.zeros(7), np.full(7, 5))
-        fast.add(k * 0.0005, cmd)
+        fast.add(np.array([k * 0.0005]), cmd[None])
     bad = simulate.analyse_trace(fast.to_csv(), DEFAULT_PARAMS)
     assert bad["limit_violations"] >= 1
     assert any(v["kind"] == "velocity" and v["axis"] == "d1" for v in bad["violations"])
@@ -102,7 +102,7 @@ def test_trace_x_commanded_is_the_forward_kinematics_of_every_row(tmp_path: Path
     for k in range(8200):  # more than one CSV chunk and one block of rows
         cmd = q0 + np.array([1e-4, 1e-3, -1e-3, 2e-3, 1e-5, -1e-5, 2e-5]) * (k % 450)
         rows.append(cmd)
-        rec.add(k * 0.0005, cmd)
+        rec.add(np.array([k * 0.0005]), cmd[None])
         if k % 8 == 7:  # the controller's X commanded lags by up to one loop
             rec.measured(cmd, forward_kinematics(cmd), np.zeros(7), np.zeros(7), np.full(7, 5))
     header, table = trace_array(rec.to_csv())

@@ -12,6 +12,7 @@ takes the rest of the orientation.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -298,8 +299,18 @@ def forward_kinematics(theta: np.ndarray | list[float], p: RobotParams = DEFAULT
 
 
 def _tool(p: RobotParams) -> tuple[np.ndarray, np.ndarray]:
-    t = p.tool
-    return np.array(t[:3]), Rotation.from_euler("XYZ", t[3:]).as_matrix()
+    return _tool_frame(tuple(p.tool))
+
+
+@functools.lru_cache(maxsize=64)
+def _tool_frame(tool: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Offset [m] and rotation matrix of the tool frame (read-only arrays, made once per tool:
+    scipy's ``from_euler`` alone takes 40 us, and the state snapshot needs it at 50 Hz)."""
+    offset = np.array(tool[:3])
+    rotation = Rotation.from_euler("XYZ", tool[3:]).as_matrix()
+    offset.flags.writeable = False
+    rotation.flags.writeable = False
+    return offset, rotation
 
 
 def tcp_pose(x: np.ndarray | list[float], p: RobotParams = DEFAULT_PARAMS) -> np.ndarray:

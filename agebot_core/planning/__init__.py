@@ -26,6 +26,7 @@ from agebot_core.planning.interpolator import (
     ProgramSamples,
     Progress,
     Setpoint,
+    SetpointBatch,
     compile_program,
     sample_program,
 )
@@ -83,6 +84,7 @@ __all__ = [
     "PtpTrajectory",
     "Segment",
     "Setpoint",
+    "SetpointBatch",
     "build_table",
     "circle_by_centre",
     "circle_through",

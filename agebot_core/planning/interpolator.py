@@ -31,7 +31,7 @@ import numpy as np
 from agebot_core.errors import PlanningError
 from agebot_core.frames import Frame, x_to_mcs
 from agebot_core.kinematics import elbow_of, forward_kinematics
-from agebot_core.kinematics.robot import _all_finite, _ik_scalar
+from agebot_core.kinematics.robot import _all_finite, _ik_array, _ik_scalar
 from agebot_core.params import DEFAULT_PARAMS, RobotParams
 from agebot_core.planning.blend import CompositePath
 from agebot_core.planning.feedrate import (
@@ -115,6 +115,32 @@ class Setpoint:
 
 
 _new_object = object.__new__
+
+BATCH_MIN_CYCLES = 16
+"""Fewest cycles that :meth:`Interpolator.step_many` evaluates as one batch. The batch's
+path table and IK cost about 310 us whatever their length, then 16 us a cycle (the feed),
+against 37 us a cycle one by one (recipe-like test program): even from about 15 cycles."""
+
+
+@dataclass(frozen=True)
+class SetpointBatch:
+    """ACS setpoints of consecutive cycles (:meth:`Interpolator.step_many`)."""
+
+    position: np.ndarray
+    """[m, rad], (m, 7)."""
+    velocity: np.ndarray
+    """[m/s, rad/s], (m, 7)."""
+    acceleration: np.ndarray
+    """[m/s^2, rad/s^2], (m, 7)."""
+    status: np.ndarray
+    """:class:`InterpStatus` after each cycle, (m,)."""
+    segment: np.ndarray
+    """Program segment of each cycle (-1 when none), (m,)."""
+
+    @property
+    def cycles(self) -> int:
+        """Number of cycles ``m``."""
+        return int(self.segment.shape[0])
 
 
 @dataclass(frozen=True)
@@ -226,6 +252,31 @@ def _cp_state(tab: PathTable, s: float, v: float, a: float
                        4 * t3 * wa + 12 * t2 * w2, 5 * t3 * t * wa + 20 * t3 * w2]])
     qq = basis @ tab.q_coef[i]
     return basis[0] @ tab.x_coef[i], qq[0], qq[1], qq[2]
+
+
+def _cp_states(tab: PathTable, s: np.ndarray, v: np.ndarray, a: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_cp_state` of ``m`` cycles at once: ``(X, theta, dtheta, ddtheta)``, each (m, 7)."""
+    ds = tab.ds
+    u = s / ds
+    i = np.clip(u.astype(np.int64), 0, tab.x_coef.shape[0] - 1)
+    t = np.clip(u - i, 0.0, 1.0)
+    t2 = t * t
+    t3 = t2 * t
+    w1 = v / ds
+    w2 = (v * v) / (ds * ds)
+    wa = a / ds
+    one = np.ones_like(t)
+    zero = np.zeros_like(t)
+    basis = np.stack([
+        np.stack([one, t, t2, t3, t3 * t, t3 * t2], axis=-1),
+        np.stack([zero, w1, 2 * t * w1, 3 * t2 * w1, 4 * t3 * w1, 5 * t3 * t * w1], axis=-1),
+        np.stack([zero, wa, 2 * t * wa + 2.0 * w2, 3 * t2 * wa + 6 * t * w2,
+                  4 * t3 * wa + 12 * t2 * w2, 5 * t3 * t * wa + 20 * t3 * w2], axis=-1)],
+        axis=1)
+    qq = basis @ tab.q_coef[i]
+    x = (basis[:, :1] @ tab.x_coef[i])[:, 0]
+    return x, qq[:, 0], qq[:, 1], qq[:, 2]
 
 
 def _with_index(exc: PlanningError, k: int, seg: Segment) -> PlanningError:
@@ -695,6 +746,37 @@ class Interpolator:
         except Exception as exc:  # the loop must go on: report instead
             return self._fail(f"{type(exc).__name__}: {exc}")
 
+    def step_many(self, n: int) -> SetpointBatch:
+        """Advance up to ``n`` cycles; the setpoints are those of as many :meth:`step` calls.
+
+        A CP block's cycles are evaluated together when at least :data:`BATCH_MIN_CYCLES` are
+        asked for: its feed steps one cycle at a time, then the path table and the IK run once
+        for all of them. Everything else goes cycle by cycle. Returns early, after the cycle,
+        when an I/O event fired or the interpolator is no longer :attr:`busy`, so that the
+        caller can act on it in that cycle. Never raises.
+        """
+        pos = np.empty((n, 7))
+        vel = np.empty((n, 7))
+        acc = np.empty((n, 7))
+        status = np.empty(n, dtype=np.int64)
+        seg = np.empty(n, dtype=np.int64)
+        events = len(self._events)
+        k = 0
+        while k < n:
+            blk = self._active
+            if (n - k >= BATCH_MIN_CYCLES and isinstance(blk, _CpBlock) and blk.gen is not None
+                    and self.status in (InterpStatus.MOVING, InterpStatus.STOPPING)):
+                m = self._cp_run(blk, pos[k:], vel[k:], acc[k:], status[k:], seg[k:])
+            else:
+                sp = self.step()
+                pos[k], vel[k], acc[k] = sp.position, sp.velocity, sp.acceleration
+                status[k], seg[k] = sp.status, sp.segment
+                m = 1
+            k += m
+            if len(self._events) > events or not self.busy:
+                break
+        return SetpointBatch(pos[:k], vel[:k], acc[:k], status[:k], seg[:k])
+
     def _step(self) -> Setpoint:
         if self.status in (InterpStatus.ESTOP, InterpStatus.ERROR):
             return self._run_brake(-1)
@@ -854,13 +936,19 @@ class Interpolator:
 
     # CP ----------------------------------------------------------------------------------------
 
-    def _step_cp(self, blk: _CpBlock) -> Setpoint:
+    def _feed(self, blk: _CpBlock) -> FeedrateGenerator:
+        """The block's feed, set for this cycle: the entry state of a flown-into block (on
+        its first cycle), the override and whether to brake."""
         gen = blk.gen
         assert gen is not None
         if gen.s == 0.0 and gen.v == 0.0 and blk.entry_s > 0.0 and gen.status == FeedStatus.MOVING:
             gen.s, gen.v, gen.a = blk.entry_s, blk.entry_v, 0.0
         gen.override = self.override
         gen.stopping = self._paused or self._stopping
+        return gen
+
+    def _step_cp(self, blk: _CpBlock) -> Setpoint:
+        gen = self._feed(blk)
         s_before = gen.s
         try:
             status = gen.step()
@@ -895,6 +983,75 @@ class Interpolator:
             return self._setpoint(seg)
         self.status = InterpStatus.STOPPING if self._stopping else InterpStatus.MOVING
         return self._setpoint(seg)
+
+    def _cp_run(self, blk: _CpBlock, pos: np.ndarray, vel: np.ndarray, acc: np.ndarray,
+                status: np.ndarray, seg: np.ndarray) -> int:
+        """Cycles of :meth:`_step_cp` into the rows of the arrays, up to their length or the
+        first cycle that ends the run (the feed not moving, an event, a failure); returns
+        how many."""
+        gen = self._feed(blk)
+        fired = len(self._events)
+        path_s: list[float] = []
+        path_v: list[float] = []
+        path_a: list[float] = []
+        fixed = blk.fixed_segment
+        feed = FeedStatus.MOVING
+        failure = ""
+        for j in range(pos.shape[0]):
+            self.time += self.dt
+            s_before = gen.s
+            try:
+                feed = gen.step()
+            except PlanningError as exc:
+                failure = (f"PlanningError: {blk.path.describe(gen.s)} at {gen.s * 1e3:.1f} mm "
+                           f"along the path: {exc}")
+            except Exception as exc:  # as step(): report instead of raising
+                failure = f"{type(exc).__name__}: {exc}"
+            if failure:
+                break
+            path_s.append(gen.s)
+            path_v.append(gen.v)
+            path_a.append(gen.a)
+            for s_mark, ev_seg, ev in blk.events:
+                if s_before < s_mark <= gen.s:
+                    self._events.append(FiredEvent(ev_seg, ev, self.time))
+            seg[j] = fixed if fixed is not None else blk.path.segment_at(gen.s)[0]
+            if feed != FeedStatus.MOVING or len(self._events) > fired:
+                break
+        m = len(path_s)
+        if m:
+            tab = blk.table
+            x, q_tab, qd, qdd = _cp_states(tab, np.array(path_s), np.array(path_v),
+                                           np.array(path_a))
+            theta, code = _ik_array(x, self.p, tab.elbow)
+            solved = (code == 0) & np.all(np.isfinite(x), axis=1)
+            pos[:m] = np.where(solved[:, None], theta, q_tab)
+            vel[:m] = qd
+            acc[:m] = qdd
+            self.status = InterpStatus.STOPPING if self._stopping else InterpStatus.MOVING
+            status[:m] = self.status
+            self.q, self.qd, self.qdd, self.x = pos[m - 1].copy(), qd[-1], qdd[-1], x[-1]
+        if failure:
+            sp = self._fail(failure)
+            pos[m], vel[m], acc[m], status[m], seg[m] = (sp.position, sp.velocity,
+                                                         sp.acceleration, sp.status, sp.segment)
+            return m + 1
+        last = int(seg[m - 1])
+        if feed == FeedStatus.DONE:
+            self.q = blk.table.q_nodes[-1].copy()
+            self.x = blk.table.x_nodes[-1].copy()
+            self._hold()
+            self._block_done()
+        elif feed == FeedStatus.HOLD:
+            self._hold()
+            if self._paused or self._stopping:
+                self._held(last)
+            else:
+                self.status = InterpStatus.PAUSED  # override 0
+        if feed != FeedStatus.MOVING:
+            pos[m - 1], vel[m - 1], acc[m - 1], status[m - 1] = (self.q, self.qd, self.qdd,
+                                                                 self.status)
+        return m
 
     # dwell and jog -----------------------------------------------------------------------------
 
@@ -963,25 +1120,27 @@ def sample_program(program: MotionProgram | Sequence[Segment], start: np.ndarray
     """
     ip = Interpolator(p, dt, start, margins, tcp_velocity_limit)
     ip.load(program)
-    rows: list[Setpoint] = [Setpoint(ip.q.copy(), ip.qd.copy(), ip.qdd.copy(), ip.status, -1)]
+    rows = [SetpointBatch(ip.q.copy()[None], ip.qd.copy()[None], ip.qdd.copy()[None],
+                          np.array([int(ip.status)]), np.array([-1]))]
     limit = int(max_time / dt)
-    for _ in range(limit):
-        sp = ip.step()
-        rows.append(sp)
-        if not ip.busy and ip.status == InterpStatus.IDLE:
-            break
+    cycles = 0
+    while cycles < limit:
+        rows.append(ip.step_many(min(240, limit - cycles)))
+        cycles += rows[-1].cycles
         if ip.status == InterpStatus.ERROR:
             raise PlanningError(f"the program failed while running: {ip.error}")
+        if not ip.busy and ip.status == InterpStatus.IDLE:
+            break
     else:
         raise PlanningError(f"the program did not finish within {max_time} s")
-    n = len(rows)
+    position = np.concatenate([r.position for r in rows])
     return ProgramSamples(
-        t=np.arange(n) * dt,
-        position=np.array([r.position for r in rows]),
-        velocity=np.array([r.velocity for r in rows]),
-        acceleration=np.array([r.acceleration for r in rows]),
-        segment=np.array([r.segment for r in rows]),
-        status=np.array([int(r.status) for r in rows]),
+        t=np.arange(position.shape[0]) * dt,
+        position=position,
+        velocity=np.concatenate([r.velocity for r in rows]),
+        acceleration=np.concatenate([r.acceleration for r in rows]),
+        segment=np.concatenate([r.segment for r in rows]),
+        status=np.concatenate([r.status for r in rows]),
     )
 
 
@@ -992,6 +1151,7 @@ __all__ = [
     "ProgramSamples",
     "Progress",
     "Setpoint",
+    "SetpointBatch",
     "compile_program",
     "sample_program",
 ]

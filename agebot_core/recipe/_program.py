@@ -233,6 +233,8 @@ def reference_samples(compiled: CompiledRecipe, dt: float) -> Samples:
 
 STALL_TIME = 5.0
 """A motion segment whose setpoints stand still this long means the planner is stuck [s]."""
+SAMPLE_BATCH = 240
+"""Cycles asked of :meth:`Interpolator.step_many` at a time."""
 
 
 def interpolator_samples(compiled: CompiledRecipe, dt: float) -> Samples:
@@ -261,38 +263,41 @@ def interpolator_samples(compiled: CompiledRecipe, dt: float) -> Samples:
         raise SegmentError(str(exc), where(k) if isinstance(k, int) else "") from None
     budget = int((60.0 + 3.0 * sum(_nominal(it) for it in compiled.items)) / dt)
     stall = int(STALL_TIME / dt)
-    moving = [isinstance(it, CompiledMotion) for it in compiled.items]
+    moving = np.array([isinstance(it, CompiledMotion) for it in compiled.items], dtype=bool)
     pos: list[np.ndarray] = []
     vel: list[np.ndarray] = []
     acc: list[np.ndarray] = []
-    seg: list[int] = []
+    seg: list[np.ndarray] = []
     still = 0
-    for _ in range(budget):
-        sp = ip.step()
+    cycles = 0
+    while cycles < budget:
+        out = ip.step_many(min(SAMPLE_BATCH, budget - cycles))
+        cycles += out.cycles
         if ip.status == InterpStatus.ERROR:
-            raise SegmentError(f"the program fails while running: {ip.error}", where(sp.segment))
-        if sp.segment >= 0:
-            pos.append(sp.position)
-            vel.append(sp.velocity)
-            acc.append(sp.acceleration)
-            seg.append(sp.segment)
-            if moving[sp.segment] and not np.any(sp.velocity):
-                still += 1
+            raise SegmentError(f"the program fails while running: {ip.error}",
+                               where(int(out.segment[-1])))
+        kept = out.segment >= 0
+        pos.append(out.position[kept])
+        vel.append(out.velocity[kept])
+        acc.append(out.acceleration[kept])
+        seg.append(out.segment[kept])
+        standing = moving[seg[-1]] & ~np.any(vel[-1], axis=1)
+        if not standing.any():  # the common case
+            still = 0
+        else:  # count the run of standing cycles one by one
+            for segment, stands in zip(seg[-1].tolist(), standing.tolist(), strict=True):
+                still = still + 1 if stands else 0
                 if still > stall:
-                    raise SegmentError(f"the interpolator stands still for {STALL_TIME:g} s in "
-                                       "this motion without reaching its end (planner defect)",
-                                       where(sp.segment))
-            else:
-                still = 0
+                    raise SegmentError(f"the interpolator stands still for {STALL_TIME:g} s "
+                                       "in this motion without reaching its end (planner "
+                                       "defect)", where(segment))
         if not ip.busy and ip.status == InterpStatus.IDLE:
             break
     else:
         raise SegmentError(f"the program does not end within {budget * dt:.0f} s",
-                           where(seg[-1] if seg else -1))
-    if not pos:
-        z = np.zeros((0, 7))
-        return Samples(z, z, z, np.zeros(0, dtype=int), dt)
-    return Samples(np.array(pos), np.array(vel), np.array(acc), np.array(seg, dtype=int), dt)
+                           where(next((int(b[-1]) for b in reversed(seg) if b.size), -1)))
+    return Samples(np.concatenate(pos), np.concatenate(vel), np.concatenate(acc),
+                   np.concatenate(seg).astype(int), dt)
 
 
 def _nominal(item: Any) -> float:

@@ -49,6 +49,7 @@ from agebot_core.kinematics._xp import SCALAR
 from agebot_core.kinematics.sm import sm_forward_xp
 from agebot_core.params import AXIS_NAMES, X_NAMES, RobotParams
 from agebot_core.planning import Interpolator, InterpStatus, MotionProgram, compile_program
+from agebot_core.planning.interpolator import BATCH_MIN_CYCLES
 from agebot_core.units import joints_to_display, x_to_display
 from server.bus import codecs
 from server.bus.realtime import make_loop_thread_realtime
@@ -97,10 +98,12 @@ STATE_DECIMALS = 6
 """Decimals of the state's numbers in display units (1 nm, 1 µdeg, 1 µA, 1 µs): finer than
 any encoder, and the JSON that every watcher decodes 50 times a second stays short (an
 enabled cell's state: 3.2 KB of 17-digit floats before)."""
+JITTER_DECIMALS = 3
+"""Decimals of the loop's wake-up lateness in the state [us]: 1 ns."""
 
 
-def _rounded(values: np.ndarray) -> list[float]:
-    """``values`` rounded to :data:`STATE_DECIMALS`, as a list for JSON."""
+def _rounded(values: np.ndarray) -> list[Any]:
+    """``values`` rounded to :data:`STATE_DECIMALS`, as (nested) lists for JSON."""
     return (np.round(values, STATE_DECIMALS) + 0.0).tolist()  # (+ 0.0: no "-0.0")
 
 
@@ -430,16 +433,24 @@ class Controller:
     def _frame(self, n: int) -> int:
         """Compute and send ``n`` samples; returns the frame's seq."""
         samples = np.empty((n, 7, 3))
+        first = self.sample
         if self.trace is not None:  # the actuals taken in since the last frame
             self._trace_measured()
-        for k in range(n):
+        k = 0
+        while k < n:
+            if (n - k >= BATCH_MIN_CYCLES and self.interp.busy and not self.jog.active
+                    and self._enable_step is None):
+                k += self._cycles(samples[k:])
+                continue
             self._cycle()
             samples[k, :, 0] = self.cmd
             samples[k, :, 1] = self.cmd_vel
             samples[k, :, 2] = self.cmd_acc
             self.sample += 1
+            k += 1
+        if self.trace is not None:
+            self.trace.add((first + np.arange(n)) * DT, samples[:, :, 0])
         self._seq = (self._seq + 1) & 0xFFFFFFFF
-        first = self.sample - n
         # The drives play the stream out on their own clocks, a jitter buffer after the first
         # frame arrived (the samples' own time is sent for the record). The timestamped mode
         # of the bus (SETPOINT_MONOTONIC) gave hundreds of underruns per move here: not used.
@@ -469,11 +480,7 @@ class Controller:
             self._segment = sp.segment
             for fired in self.interp.pop_events():
                 self._io_event(fired.event.name, fired.event.value, fired.segment)
-            if self.motion is not None and self.motion.kind == "recipe":
-                chamber = self._recipe_item(self.motion)[1]
-                if chamber:
-                    times = self.motion.meta.setdefault("chamber_times", {})
-                    times[chamber] = times.get(chamber, 0.0) + DT
+            self._count_chamber_time(self._segment, 1)
             if not self.interp.busy:
                 self._interp_finished()
         else:
@@ -481,8 +488,37 @@ class Controller:
             self.cmd_acc = np.zeros(7)
             if self._follow_up():
                 self.cmd = self.act.copy()
-        if self.trace is not None:
-            self.trace.add(self.now, self.cmd)
+
+    def _cycles(self, rows: np.ndarray) -> int:
+        """Cycles of a running program into ``rows`` (m, 7, 3) at once, as many
+        :meth:`_cycle` calls would (:meth:`Interpolator.step_many`); returns how many."""
+        out = self.interp.step_many(rows.shape[0])
+        m = out.cycles
+        rows[:m, :, 0] = out.position
+        rows[:m, :, 1] = out.velocity
+        rows[:m, :, 2] = out.acceleration
+        self.sample += m - 1  # the last cycle's time, for what it fires
+        self.cmd = out.position[-1].copy()
+        self.cmd_vel = out.velocity[-1].copy()
+        self.cmd_acc = out.acceleration[-1].copy()
+        self._segment = int(out.segment[-1])
+        for fired in self.interp.pop_events():
+            self._io_event(fired.event.name, fired.event.value, fired.segment)
+        segments, counts = np.unique(out.segment, return_counts=True)
+        for segment, count in zip(segments.tolist(), counts.tolist(), strict=True):
+            self._count_chamber_time(segment, count)
+        if not self.interp.busy:
+            self._interp_finished()
+        self.sample += 1
+        return m
+
+    def _count_chamber_time(self, segment: int, cycles: int) -> None:
+        """A recipe's time in its chamber: ``cycles`` of program ``segment``."""
+        if self.motion is not None and self.motion.kind == "recipe":
+            chamber = self._recipe_item(self.motion, segment)[1]
+            if chamber:
+                times = self.motion.meta.setdefault("chamber_times", {})
+                times[chamber] = times.get(chamber, 0.0) + cycles * DT
 
     def _follow_up(self) -> bool:
         """Unpowered axes: the command follows the measured position (no jump at enable).
@@ -505,10 +541,13 @@ class Controller:
                 self.outputs[key] = state
         self.emit("io", name=name, value=value, segment=segment, outputs=dict(self.outputs))
 
-    def _recipe_item(self, motion: Motion) -> tuple[str, str | None, int]:
-        """(path, chamber, item index) of the recipe step being executed."""
+    def _recipe_item(self, motion: Motion, segment: int | None = None
+                     ) -> tuple[str, str | None, int]:
+        """(path, chamber, item index) of the recipe step of program ``segment`` (default:
+        the one being executed)."""
         items = motion.meta.get("items") or []
-        k = motion.meta.get("first_item", 0) + max(self._segment, 0)
+        k = motion.meta.get("first_item", 0) + max(self._segment if segment is None
+                                                    else segment, 0)
         if 0 <= k < len(items):
             return items[k][0], items[k][1], k
         return "", None, k
@@ -983,11 +1022,12 @@ class Controller:
         if now - self._loop_stats_at >= LOOP_STATS_PERIOD_S:
             self._loop_stats_at = now
             late = np.array(self._wake_lateness[-5000:]) * 1e6
-            self._jitter = {
-                "jitter_p50_us": round(float(np.percentile(late, 50)), 3) if late.size else None,
-                "jitter_p99_us": round(float(np.percentile(late, 99)), 3) if late.size else None,
-                "jitter_max_us": round(float(late.max()), 3) if late.size else None,
-                "wakeups": int(late.size)}
+            rounded: list[float | None] = [None, None, None]
+            if late.size:
+                p50, p99 = np.percentile(late, [50, 99])
+                rounded = [round(float(v), JITTER_DECIMALS) for v in (p50, p99, late.max())]
+            self._jitter = {"jitter_p50_us": rounded[0], "jitter_p99_us": rounded[1],
+                            "jitter_max_us": rounded[2], "wakeups": int(late.size)}
         return {"samples": self.sample, "frames": self.frames, **self._jitter}
 
     # -- state snapshot ---------------------------------------------------------------------
@@ -999,11 +1039,13 @@ class Controller:
 
         rot = Rotation.from_matrix(pose[:3, :3]).as_euler("XYZ", degrees=True)
         drives = []
-        for lk, scale in zip(self.link.links, DISPLAY_SCALE, strict=True):
+        measured = _rounded(np.array([  # (7, 4), rounded at once
+            (a.position * scale, a.velocity * scale, a.current, a.following_error * scale)
+            if (a := lk.actual) else (0.0, 0.0, 0.0, 0.0)
+            for lk, scale in zip(self.link.links, DISPLAY_SCALE, strict=True)]))
+        for lk, row in zip(self.link.links, measured, strict=True):
             a = lk.actual
-            pos, vel, cur, fe = (_rounded(np.array([a.position * scale, a.velocity * scale,
-                                                    a.current, a.following_error * scale]))
-                                 if a else (None, None, None, None))
+            pos, vel, cur, fe = row if a else (None, None, None, None)
             drives.append({
                 "axis": lk.axis,
                 "alive": bool(lk.alive),

@@ -41,7 +41,7 @@ class TraceRecorder:
     """Collects one row per 0.5 ms cycle in SI and writes CSV in mm/deg.
 
     The measured part of a row (joints, X measured, following errors, drive states) changes
-    only when actuals come in: :meth:`measured` keeps it, and :meth:`add` (every cycle) writes
+    only when actuals come in: :meth:`measured` keeps it, and :meth:`add` (every frame) writes
     the time and the commanded joints beside it into a preallocated block. X commanded is not
     computed in the 2 kHz cycle either: a row keeps a start for the wrist's Newton iteration
     (the controller's last X commanded, at most one loop old), and the forward kinematics of
@@ -72,20 +72,26 @@ class TraceRecorder:
         m[29:36] = ferr
         m[36:43] = states
 
-    def add(self, t: float, cmd: np.ndarray) -> None:
-        """One cycle: time [s] and commanded joints [m, rad], beside the last measured part."""
-        n = self._rows
-        if n >= self.max_rows:
-            self.dropped += 1
-            return
-        k = n % BLOCK_ROWS
-        if k == 0:
-            self._blocks.append(np.empty((BLOCK_ROWS, self._measured.shape[0])))
-        row = self._blocks[-1][k]
-        row[:] = self._measured
-        row[0] = t
-        row[1:8] = cmd
-        self._rows = n + 1
+    def add(self, t: np.ndarray, cmd: np.ndarray) -> None:
+        """Cycles: times [s] (m,) and commanded joints [m, rad] (m, 7), beside the last
+        measured part."""
+        m = int(t.shape[0])
+        done = 0
+        while done < m:
+            n = self._rows
+            if n >= self.max_rows:
+                self.dropped += m - done
+                return
+            k = n % BLOCK_ROWS
+            if k == 0:
+                self._blocks.append(np.empty((BLOCK_ROWS, self._measured.shape[0])))
+            take = min(m - done, BLOCK_ROWS - k, self.max_rows - n)
+            rows = self._blocks[-1][k:k + take]
+            rows[:] = self._measured
+            rows[:, 0] = t[done:done + take]
+            rows[:, 1:8] = cmd[done:done + take]
+            self._rows = n + take
+            done += take
 
     def _raw(self, start: int = 0, stop: int | None = None) -> np.ndarray:
         """Rows ``start:stop`` in SI, X commanded still empty (a copy)."""
