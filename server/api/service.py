@@ -52,8 +52,22 @@ MAX_WAIT_S = 3600.0
 INLINE_VERBS = frozenset({"state", "alarms"})
 """Verbs answered on Zenoh's callback thread, without the hop to a worker: they only copy the
 last state snapshot (one thread wake-up less on the way of ``api/state``)."""
-STATE_REPLY = '{{"ok": true, "state": {}}}'
-"""``api/state``'s reply around :meth:`ApiService.state_json` (not encoded again per query)."""
+
+
+class EncodedJson(str):
+    """A reply value that is JSON text already: the reply carries it as it is (the state,
+    encoded once per snapshot, is not encoded again for every ``api/state`` query)."""
+
+
+def encode_reply(reply: dict[str, Any]) -> str:
+    """A handler's reply as JSON text; :class:`EncodedJson` values are spliced in verbatim."""
+    encoded = {k: v for k, v in reply.items() if isinstance(v, EncodedJson)}
+    text = json.dumps({k: v for k, v in reply.items() if k not in encoded}, allow_nan=False,
+                      default=_json_default)
+    if not encoded:
+        return text
+    spliced = "".join(f", {json.dumps(k)}: {v}" for k, v in encoded.items())
+    return f"{text[:-1]}{spliced}}}" if text != "{}" else f"{{{spliced[2:]}}}"
 
 
 class ApiService:
@@ -132,11 +146,7 @@ class ApiService:
         self._pool.submit(self._answer, query, verb, raw)
 
     def _answer(self, query: zenoh.Query, verb: str, raw: bytes) -> None:
-        reply = self.dispatch(verb, raw)
-        if verb == "state" and reply["ok"]:
-            text = STATE_REPLY.format(reply["state"])
-        else:
-            text = json.dumps(reply, allow_nan=False, default=_json_default)
+        text = encode_reply(self.dispatch(verb, raw))
         try:
             query.reply(query.key_expr, text)
         finally:
@@ -179,8 +189,8 @@ class ApiService:
 
     # -- cell state and control -------------------------------------------------------------
     def v_state(self, payload: dict[str, Any]) -> dict[str, Any]:
-        """``{"state": <JSON text>}``: :meth:`_answer` puts the text in the reply as it is."""
-        return {"state": self.state_json()}
+        """``{"state": ...}``, the snapshot's JSON text as it is (:class:`EncodedJson`)."""
+        return {"state": EncodedJson(self.state_json())}
 
     def state_json(self) -> str:
         """The last state snapshot with the control holder, as JSON text.
@@ -201,7 +211,7 @@ class ApiService:
         return text
 
     def v_alarms(self, payload: dict[str, Any]) -> dict[str, Any]:
-        return {"alarms": self.ctl.latest_state().get("alarms", [])}
+        return {"alarms": self.ctl.numbered_state()[1].get("alarms", [])}
 
     def v_acquire(self, payload: dict[str, Any]) -> dict[str, Any]:
         holder = text(payload, "holder", default=payload.get("client"), max_length=64)

@@ -280,13 +280,9 @@ class Controller:
                 self._maybe_snapshot()
                 future.set_result(result)
 
-    def latest_state(self) -> dict[str, Any]:
-        """The last state snapshot (display units), refreshed every :data:`STATE_PERIOD_S`."""
-        with self._snapshot_lock:
-            return dict(self._snapshot)
-
     def numbered_state(self) -> tuple[int, dict[str, Any]]:
-        """``(number, snapshot)``: the number grows with each new snapshot; read-only dict."""
+        """``(number, snapshot)``: the last state snapshot (display units, refreshed every
+        :data:`STATE_PERIOD_S`; a read-only dict) and its number, which grows with each."""
         with self._snapshot_lock:
             return self._snapshot_seq, self._snapshot
 
