@@ -34,7 +34,10 @@ def _run(name: str, inproc: bool) -> dict[str, Any]:
         report = json.loads(report_path.read_text(encoding="utf-8"))
     return {"name": name, "value": report["real_time_factor"], "unit": "x",
             "target": TARGETS[name], "cycle_time_s": report["cycle_time_s"],
-            "wall_time_s": report["wall_time_s"],
+            "wall_time_s": report["wall_time_s"], "virtual_span_s": report["virtual_span_s"],
+            "planning_wall_s": report["planning_wall_s"],
+            "recording_wall_s": report["recording_wall_s"],
+            "real_time_factor_with_planning": report["real_time_factor_with_planning"],
             "limit_violations": report["limit_violations"], "drives": report["drives"]}
 
 

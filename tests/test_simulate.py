@@ -87,6 +87,10 @@ def test_a_small_recipe_runs_through_the_stack(tmp_path: Path) -> None:
     report = json.loads(report_path.read_text())
     assert report["limit_violations"] == 0 and report["outcome"] == "completed"
     assert report["cycle_time_s"] > 2.0 and report["real_time_factor"] > 1.0
+    # the factor's window is the motion: the whole cycle, without planning and recording
+    assert report["virtual_span_s"] == pytest.approx(report["cycle_time_s"], abs=0.13)  # a frame
+    assert report["planning_wall_s"] >= 0.0 and report["recording_wall_s"] >= 0.0
+    assert report["real_time_factor_with_planning"] < report["real_time_factor"]
     assert set(report["max_following_error"]) == {f"{a}_ferr_{u}" for a, u in zip(
         ("d1", "th1", "th2", "th3", "l1", "l2", "l3"),
         ("mm", "deg", "deg", "deg", "mm", "mm", "mm"), strict=True)}

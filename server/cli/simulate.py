@@ -133,6 +133,11 @@ class Progress:
         self.chamber_log: list[tuple[float, str | None]] = []
         self.moving_since: float | None = None
         """Monotonic time of the first state that showed the recipe moving [s]."""
+        self.moving_until: float | None = None
+        """Monotonic time of the first state after that which showed the robot at rest [s]."""
+        self.virtual_span: tuple[float, float] | None = None
+        """Virtual times ``t`` of those two states [s]."""
+        self._t_since = 0.0
         self._lock = threading.Lock()
 
     def on_state(self, state: dict[str, Any]) -> None:
@@ -140,8 +145,13 @@ class Progress:
         t = float(state.get("t", 0.0))
         chamber = program.get("chamber")
         with self._lock:
-            if self.moving_since is None and state.get("state") == "moving":
+            moving = state.get("state") in ("moving", "stopping")
+            if self.moving_since is None and moving:
                 self.moving_since = time.monotonic()
+                self._t_since = t
+            elif self.moving_since is not None and self.moving_until is None and not moving:
+                self.moving_until = time.monotonic()
+                self.virtual_span = (self._t_since, t)
             if not self.chamber_log or self.chamber_log[-1][1] != chamber:
                 self.chamber_log.append((t, chamber))
         if not self.enabled or time.monotonic() - self.last < 0.2:
@@ -231,15 +241,20 @@ def simulate(args: argparse.Namespace, check: CheckReport) -> dict[str, Any]:
             robot.close()
     progress.finish()
     # the real-time factor is the simulation's: from the first state that shows the recipe
-    # moving to its end; planning it (before that) is reported on its own
+    # moving to the first that shows it at rest; planning it (before that) and storing the
+    # run's record and 2 kHz trace (after) are reported on their own
     started = progress.moving_since if progress.moving_since is not None else wall0
-    wall = wall_end - started
+    ended = progress.moving_until if progress.moving_until is not None else wall_end
+    wall = ended - started
     planning = started - wall0
+    recording = wall_end - ended
     trace = analyse_trace(csv_text, params)
     sim_time = float(result.get("cycle_time_s") or result.get("duration_s")
                      or trace["duration_s"])
     if args.trace:
         Path(args.trace).write_text(csv_text, encoding="utf-8")
+    span = (progress.virtual_span[1] - progress.virtual_span[0] if progress.virtual_span
+            else sim_time)
     chambers = progress.chamber_times(sim_time) or dict(check.chambers)
     return {
         "recipe": check.recipe,
@@ -253,8 +268,13 @@ def simulate(args: argparse.Namespace, check: CheckReport) -> dict[str, Any]:
         "samples": trace["samples"],
         "wall_time_s": wall,
         "planning_wall_s": planning,
-        "real_time_factor": sim_time / wall if wall > 0 else None,
-        "real_time_factor_with_planning": sim_time / (wall + planning) if wall > 0 else None,
+        "recording_wall_s": recording,
+        # virtual time that passed between the two states over the wall time between them
+        # (the cycle time when the start and end states are missing)
+        "virtual_span_s": span,
+        "real_time_factor": span / wall if wall > 0 else None,
+        "real_time_factor_with_planning": (sim_time / (wall + planning + recording)
+                                           if wall > 0 else None),
         "drives": "in-process" if args.inproc_drives else "7 processes",
         "units": {"length": "mm", "angle": "deg", "time": "s"},
     }
@@ -308,7 +328,8 @@ def main(argv: list[str]) -> int:
     rtf = report["real_time_factor"]
     print(f"{args.recipe}: {report['outcome']}: cycle time {report['cycle_time_s']:.1f} s "
           f"({per}); planning {report['planning_wall_s']:.1f} s, then wall "
-          f"{report['wall_time_s']:.1f} s, real-time factor {rtf:.1f}; limit violations "
+          f"{report['wall_time_s']:.1f} s, real-time factor {rtf:.1f}, then the run's record "
+          f"{report['recording_wall_s']:.1f} s; limit violations "
           f"{report['limit_violations']}" if rtf else
           f"{args.recipe}: {report['outcome']}")
     ferr = ", ".join(f"{k.split('_ferr_')[0]} {v:.3g}" for k, v in
