@@ -116,6 +116,9 @@ class Setpoint:
 
 _new_object = object.__new__
 
+SAMPLE_BATCH = 240
+"""Cycles that the offline samplers (:func:`sample_program`, the pre-flight check) ask of
+:meth:`Interpolator.step_many` at a time."""
 BATCH_MIN_CYCLES = 16
 """Fewest cycles that :meth:`Interpolator.step_many` evaluates as one batch. The batch's
 path table and IK cost about 310 us whatever their length, then 16 us a cycle (the feed),
@@ -1125,7 +1128,7 @@ def sample_program(program: MotionProgram | Sequence[Segment], start: np.ndarray
     limit = int(max_time / dt)
     cycles = 0
     while cycles < limit:
-        rows.append(ip.step_many(min(240, limit - cycles)))
+        rows.append(ip.step_many(min(SAMPLE_BATCH, limit - cycles)))
         cycles += rows[-1].cycles
         if ip.status == InterpStatus.ERROR:
             raise PlanningError(f"the program failed while running: {ip.error}")

@@ -233,8 +233,6 @@ def reference_samples(compiled: CompiledRecipe, dt: float) -> Samples:
 
 STALL_TIME = 5.0
 """A motion segment whose setpoints stand still this long means the planner is stuck [s]."""
-SAMPLE_BATCH = 240
-"""Cycles asked of :meth:`Interpolator.step_many` at a time."""
 
 
 def interpolator_samples(compiled: CompiledRecipe, dt: float) -> Samples:
@@ -246,6 +244,7 @@ def interpolator_samples(compiled: CompiledRecipe, dt: float) -> Samples:
     """
     from agebot_core.checks.preflight import Samples
     from agebot_core.planning import Interpolator, InterpStatus
+    from agebot_core.planning.interpolator import SAMPLE_BATCH
     from agebot_core.recipe.compiler import CompiledMotion
 
     def where(k: int) -> str:
