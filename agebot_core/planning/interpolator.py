@@ -282,6 +282,12 @@ def _cp_states(tab: PathTable, s: np.ndarray, v: np.ndarray, a: np.ndarray
     return x, qq[:, 0], qq[:, 1], qq[:, 2]
 
 
+def _where_on(blk: _CpBlock, exc: PlanningError) -> str:
+    """A feed error with the segment and the distance along the block's path."""
+    s = blk.gen.s if blk.gen is not None else 0.0
+    return f"{blk.path.describe(s)} at {s * 1e3:.1f} mm along the path: {exc}"
+
+
 def _with_index(exc: PlanningError, k: int, seg: Segment) -> PlanningError:
     kind = type(seg).__name__.upper()
     text = str(exc)
@@ -956,8 +962,7 @@ class Interpolator:
         try:
             status = gen.step()
         except PlanningError as exc:  # a stall: name the segment (the cycle reports it)
-            raise PlanningError(f"{blk.path.describe(gen.s)} at {gen.s * 1e3:.1f} mm along the "
-                                f"path: {exc}") from None
+            raise PlanningError(_where_on(blk, exc)) from None
         tab = blk.table
         x, q_tab, self.qd, self.qdd = _cp_state(tab, gen.s, gen.v, gen.a)
         xs = x.tolist()
@@ -967,25 +972,36 @@ class Interpolator:
             if code == 0:
                 self.q = np.array(theta)
         self.x = x
+        seg = self._cp_passed(blk, s_before)
+        self._cp_after(blk, status, seg)
+        return self._setpoint(seg)
+
+    def _cp_passed(self, blk: _CpBlock, s_before: float) -> int:
+        """Fire the block's events that the feed passed since ``s_before`` [m]; returns the
+        program segment at the feed's ``s``."""
+        s = blk.gen.s  # type: ignore[union-attr]
         for s_mark, ev_seg, ev in blk.events:
-            if s_before < s_mark <= gen.s:
+            if s_before < s_mark <= s:
                 self._events.append(FiredEvent(ev_seg, ev, self.time))
         fixed = blk.fixed_segment
-        seg = fixed if fixed is not None else blk.path.segment_at(gen.s)[0]
-        if status == FeedStatus.DONE:
-            self.q = tab.q_nodes[-1].copy()
-            self.x = tab.x_nodes[-1].copy()
+        return fixed if fixed is not None else blk.path.segment_at(s)[0]
+
+    def _cp_after(self, blk: _CpBlock, feed: FeedStatus, segment: int) -> None:
+        """The state after a CP cycle whose feed says ``feed`` (``q`` is already set): the
+        block done, held (a pause, a stop or override 0) or still moving."""
+        if feed == FeedStatus.DONE:
+            self.q = blk.table.q_nodes[-1].copy()
+            self.x = blk.table.x_nodes[-1].copy()
             self._hold()
             self._block_done()
-            return self._setpoint(seg)
-        if status == FeedStatus.HOLD:
+        elif feed == FeedStatus.HOLD:
             self._hold()
             if self._paused or self._stopping:
-                return self._held(seg)
-            self.status = InterpStatus.PAUSED  # override 0
-            return self._setpoint(seg)
-        self.status = InterpStatus.STOPPING if self._stopping else InterpStatus.MOVING
-        return self._setpoint(seg)
+                self._held(segment)
+            else:
+                self.status = InterpStatus.PAUSED  # override 0
+        else:
+            self.status = InterpStatus.STOPPING if self._stopping else InterpStatus.MOVING
 
     def _cp_run(self, blk: _CpBlock, pos: np.ndarray, vel: np.ndarray, acc: np.ndarray,
                 status: np.ndarray, seg: np.ndarray) -> int:
@@ -997,7 +1013,6 @@ class Interpolator:
         path_s: list[float] = []
         path_v: list[float] = []
         path_a: list[float] = []
-        fixed = blk.fixed_segment
         feed = FeedStatus.MOVING
         failure = ""
         for j in range(pos.shape[0]):
@@ -1006,8 +1021,7 @@ class Interpolator:
             try:
                 feed = gen.step()
             except PlanningError as exc:
-                failure = (f"PlanningError: {blk.path.describe(gen.s)} at {gen.s * 1e3:.1f} mm "
-                           f"along the path: {exc}")
+                failure = f"PlanningError: {_where_on(blk, exc)}"
             except Exception as exc:  # as step(): report instead of raising
                 failure = f"{type(exc).__name__}: {exc}"
             if failure:
@@ -1015,10 +1029,7 @@ class Interpolator:
             path_s.append(gen.s)
             path_v.append(gen.v)
             path_a.append(gen.a)
-            for s_mark, ev_seg, ev in blk.events:
-                if s_before < s_mark <= gen.s:
-                    self._events.append(FiredEvent(ev_seg, ev, self.time))
-            seg[j] = fixed if fixed is not None else blk.path.segment_at(gen.s)[0]
+            seg[j] = self._cp_passed(blk, s_before)
             if feed != FeedStatus.MOVING or len(self._events) > fired:
                 break
         m = len(path_s)
@@ -1039,18 +1050,7 @@ class Interpolator:
             pos[m], vel[m], acc[m], status[m], seg[m] = (sp.position, sp.velocity,
                                                          sp.acceleration, sp.status, sp.segment)
             return m + 1
-        last = int(seg[m - 1])
-        if feed == FeedStatus.DONE:
-            self.q = blk.table.q_nodes[-1].copy()
-            self.x = blk.table.x_nodes[-1].copy()
-            self._hold()
-            self._block_done()
-        elif feed == FeedStatus.HOLD:
-            self._hold()
-            if self._paused or self._stopping:
-                self._held(last)
-            else:
-                self.status = InterpStatus.PAUSED  # override 0
+        self._cp_after(blk, feed, int(seg[m - 1]))
         if feed != FeedStatus.MOVING:
             pos[m - 1], vel[m - 1], acc[m - 1], status[m - 1] = (self.q, self.qd, self.qdd,
                                                                  self.status)

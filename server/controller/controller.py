@@ -29,7 +29,7 @@ import time
 import traceback
 import warnings
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from concurrent.futures import Future
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -474,11 +474,7 @@ class Controller:
             self.cmd_vel = np.array(sp.velocity)
             self.cmd_acc = np.array(sp.acceleration)
             self._segment = sp.segment
-            for fired in self.interp.pop_events():
-                self._io_event(fired.event.name, fired.event.value, fired.segment)
-            self._count_chamber_time(self._segment, 1)
-            if not self.interp.busy:
-                self._interp_finished()
+            self._program_cycles_done(((sp.segment, 1),))
         else:
             self.cmd_vel = np.zeros(7)
             self.cmd_acc = np.zeros(7)
@@ -498,23 +494,24 @@ class Controller:
         self.cmd_vel = out.velocity[-1].copy()
         self.cmd_acc = out.acceleration[-1].copy()
         self._segment = int(out.segment[-1])
-        for fired in self.interp.pop_events():
-            self._io_event(fired.event.name, fired.event.value, fired.segment)
         segments, counts = np.unique(out.segment, return_counts=True)
-        for segment, count in zip(segments.tolist(), counts.tolist(), strict=True):
-            self._count_chamber_time(segment, count)
-        if not self.interp.busy:
-            self._interp_finished()
+        self._program_cycles_done(zip(segments.tolist(), counts.tolist(), strict=True))
         self.sample += 1
         return m
 
-    def _count_chamber_time(self, segment: int, cycles: int) -> None:
-        """A recipe's time in its chamber: ``cycles`` of program ``segment``."""
+    def _program_cycles_done(self, runs: Iterable[tuple[int, int]]) -> None:
+        """After cycles of a running program (``runs``: program segment, cycles): the I/O
+        events they fired, a recipe's time in its chambers, and the program's end."""
+        for fired in self.interp.pop_events():
+            self._io_event(fired.event.name, fired.event.value, fired.segment)
         if self.motion is not None and self.motion.kind == "recipe":
-            chamber = self._recipe_item(self.motion, segment)[1]
-            if chamber:
-                times = self.motion.meta.setdefault("chamber_times", {})
-                times[chamber] = times.get(chamber, 0.0) + cycles * DT
+            times = self.motion.meta.setdefault("chamber_times", {})
+            for segment, cycles in runs:
+                chamber = self._recipe_item(self.motion, segment)[1]
+                if chamber:
+                    times[chamber] = times.get(chamber, 0.0) + cycles * DT
+        if not self.interp.busy:
+            self._interp_finished()
 
     def _follow_up(self) -> bool:
         """Unpowered axes: the command follows the measured position (no jump at enable).
