@@ -214,3 +214,41 @@ def test_parameters_defaults_and_config_errors() -> None:
         drive_params_from_config({"drives": {"d7": {}}}, "d1")
     with pytest.raises(DriveConfigError, match=r"axis = 'x1' is not one of"):
         default_drive_params("x1")
+
+
+@pytest.mark.parametrize("axis", ["d1", "th2", "l1"])
+def test_try_fast_chunks_advances_what_try_fast_advances_chunk_by_chunk(axis: str) -> None:
+    """Frames of 240 samples of a PTP out and back (friction regime changes, a reversal):
+    the lifted product accepts the same chunks as try_fast one by one, with the same
+    following error and state (to rounding)."""
+    p = default_drive_params(axis)
+    start = p.min_position + 0.1 * (p.max_position - p.min_position)
+    out = ptp(start, start + 0.3 * (p.max_position - p.min_position), *limits(axis), hold=200)
+    back = out[::-1] * np.array([1.0, -1.0, 1.0])
+    samples = np.vstack([out, back])
+    one, bulk = AxisModel(p, start), AxisModel(p, start)
+    taken = {"one": 0, "bulk": 0}
+    for f in range(0, samples.shape[0] - 240, 240):
+        frame = samples[f:f + 240]
+        fe_one = fe_bulk = 0.0
+        for d in range(0, 240, 8):
+            quiet = one.try_fast(frame[d:d + 8])
+            if quiet is None:
+                one.run(frame[d:d + 8])
+            else:
+                fe_one = max(fe_one, quiet[0])
+                taken["one"] += 8
+        d = 0
+        while d < 240:
+            k, fe = bulk.try_fast_chunks(frame[d:])
+            assert k % 8 == 0 and (k == 0 or fe > 0.0)
+            fe_bulk, d, taken["bulk"] = max(fe_bulk, fe), d + k, taken["bulk"] + k
+            if d < 240:
+                z0 = bulk.z.copy()
+                assert bulk.try_fast(frame[d:d + 8]) is None  # it stopped at a busy chunk
+                assert np.array_equal(bulk.z, z0)
+                bulk.run(frame[d:d + 8])
+                d += 8
+        assert fe_bulk == pytest.approx(fe_one, abs=1e-12)  # a difference of positions
+        assert np.all(np.abs(bulk.z - one.z) <= _Z_TOL)
+    assert taken["one"] == taken["bulk"] and 0 < taken["bulk"] < samples.shape[0]

@@ -11,6 +11,7 @@ import numpy as np
 from agebot_core.kinematics import inverse_kinematics, inverse_kinematics_codes
 from agebot_core.params import DEFAULT_PARAMS as P
 from agebot_core.planning import Circ, Interpolator, InterpStatus, Lin, Setpoint
+from agebot_core.planning.feedrate import FeedrateGenerator, FeedStatus
 from agebot_core.planning.interpolator import _cp_state, _CpBlock
 
 DT = 0.0005
@@ -87,3 +88,61 @@ def test_finished_blocks_are_freed_by_the_next_command_at_rest_not_in_a_cycle() 
     ip.load([Lin(tuple(X0), speed=0.5)])
     gc.collect()
     assert ref() is None
+
+
+def _feed_pair(program: list) -> tuple[FeedrateGenerator, FeedrateGenerator, float]:
+    blk = _loaded(program)._blocks[0]
+    assert isinstance(blk, _CpBlock)
+    return FeedrateGenerator(blk.table, DT), FeedrateGenerator(blk.table, DT), blk.table.length
+
+
+def test_cruise_runs_the_very_cycles_that_step_runs() -> None:
+    """A long line at 0.3 m/s, cycle by cycle and with cruise() wherever it runs: the same
+    states bit for bit, also across an override change; most cycles are cruise cycles."""
+    plain, fast, _ = _feed_pair([Lin((-0.2, 0.85, 2.5, math.pi / 2, 0.0, 0.0, 0.0),
+                                     speed=0.3)])
+    cruised = cycles = 0
+    while fast.status != FeedStatus.DONE:
+        if cycles >= 3000 and fast.override == 1.0:
+            plain.override = fast.override = 0.55
+        run = fast.cruise(240)
+        if run.size:
+            for s in run:
+                plain.step()
+                assert plain.s == s and plain.v == fast.v and plain.a == 0.0
+            cruised += run.size
+            cycles += run.size
+        else:
+            assert plain.step() == fast.step()
+            cycles += 1
+        assert (plain.s, plain.v, plain.a, plain.status) == (fast.s, fast.v, fast.a,
+                                                            fast.status)
+    assert plain.status == FeedStatus.DONE and cycles > 5000
+    assert cruised > 0.6 * cycles
+
+
+def test_cruise_runs_nothing_while_the_feed_changes_and_stops_short_of_a_mark() -> None:
+    gen, _, length = _feed_pair([Lin((-0.2, 0.85, 2.5, math.pi / 2, 0.0, 0.0, 0.0),
+                                     speed=0.3)])
+    gen.step()
+    assert gen.a > 0.0 and gen.cruise(240).size == 0  # accelerating
+    while gen.cruise(1).size == 0:
+        gen.step()
+    mark = gen.s + 0.01
+    run = gen.cruise(240, mark)
+    assert 0 < run.size < 240 and run[-1] < mark <= run[-1] + 2 * gen.v * DT
+    gen.stopping = True
+    assert gen.cruise(240).size == 0
+    while gen.status == FeedStatus.MOVING:
+        gen.step()
+    assert gen.status == FeedStatus.HOLD and gen.s < length
+
+
+def test_segments_at_names_the_segments_that_segment_at_names() -> None:
+    ip = _loaded(PROGRAM)
+    blk = ip._blocks[0]
+    assert isinstance(blk, _CpBlock) and blk.fixed_segment is None
+    s = np.linspace(-0.01, blk.path.length + 0.01, 4001)
+    expect = [blk.path.segment_at(float(x))[0] for x in s]
+    np.testing.assert_array_equal(blk.path.segments_at(s), expect)
+    assert set(expect) == {0, 1}

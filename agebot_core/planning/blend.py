@@ -14,6 +14,7 @@ right angle (never farther than ``l``).
 from __future__ import annotations
 
 import bisect
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -130,6 +131,12 @@ class CompositePath(GeometricPath):
         self.blend_lengths = ells[1:-1]
         self._starts = np.array([it.start for it in items])
         self._start_list = self._starts.tolist()
+        # segment_at on arrays: an item's segment, past its middle the next one's in a blend
+        self._segment = np.array([it.segment for it in items], dtype=np.intp)
+        self._next_segment = np.array([it.segment if it.next_piece is None
+                                       else it.next_segment for it in items], dtype=np.intp)
+        self._middle = np.array([math.inf if it.next_piece is None else 0.5 * (it.start + it.end)
+                                 for it in items])
 
     def _item_index(self, s: np.ndarray) -> np.ndarray:
         return np.clip(np.searchsorted(self._starts, s, side="right") - 1, 0, len(self.items) - 1)
@@ -184,6 +191,12 @@ class CompositePath(GeometricPath):
                 local = it.offset + (s - it.start) / (it.end - it.start) * (piece.length
                                                                             - it.offset)
         return seg, float(min(max(local / piece.length, 0.0), 1.0))
+
+    def segments_at(self, s: np.ndarray) -> np.ndarray:
+        """Program segment indices (:meth:`segment_at`) at block parameters ``s`` [m]."""
+        which = self._item_index(s)
+        return np.where(s >= self._middle[which], self._next_segment[which],
+                        self._segment[which])
 
     def describe(self, s: float) -> str:
         """``segment 3`` for messages."""

@@ -1192,23 +1192,28 @@ class FeedrateGenerator:
                     f"{STALL_RATIO * target * 1e3:.3g} mm/s (a planner defect)")
         else:
             self._slow = 0
-        inp = self._inp
-        inp.current_position = [s]
-        inp.current_velocity = [v]
-        inp.current_acceleration = [a]
-        inp.target_velocity = [target]
-        inp.max_acceleration = [acc_run]
-        inp.max_jerk = [jerk]
-        try:
-            res = self._otg.update(inp, self._out)
-        except RuckigError:  # pragma: no cover - degenerate limits
-            res = Result.Error
-        if res in (Result.Working, Result.Finished):
-            if self._braking_to_hold() and self._stop_reaches_end() and self._land(i):
-                return self._advance_final()
+        if a == 0.0 and v == target and self.override > HOLD_OVERRIDE:
+            # at the target speed: ruckig would keep it; the same state as :meth:`cruise`'s
+            s1, v1, a1 = s + v * dt, v, 0.0
+            res = Result.Finished
+        else:
+            inp = self._inp
+            inp.current_position = [s]
+            inp.current_velocity = [v]
+            inp.current_acceleration = [a]
+            inp.target_velocity = [target]
+            inp.max_acceleration = [acc_run]
+            inp.max_jerk = [jerk]
+            try:
+                res = self._otg.update(inp, self._out)
+            except RuckigError:  # pragma: no cover - degenerate limits
+                res = Result.Error
             s1 = self._out.new_position[0]
             v1 = self._out.new_velocity[0]
             a1 = self._out.new_acceleration[0]
+        if res in (Result.Working, Result.Finished):
+            if self._braking_to_hold() and self._stop_reaches_end() and self._land(i):
+                return self._advance_final()
         else:  # pragma: no cover - ruckig refuses only invalid input
             s1, v1, a1 = s + v * dt, v, a
         if v1 < 0.0:
@@ -1231,6 +1236,66 @@ class FeedrateGenerator:
             self.s, self.v, self.a = self._len, 0.0, 0.0
             self.status = FeedStatus.DONE
         return self.status
+
+    def cruise(self, limit: int, s_before: float = math.inf) -> np.ndarray:
+        """Run the cycles ahead that :meth:`step` would run at a constant speed, at once.
+
+        A cruise cycle starts at the target speed ``override * U`` with no acceleration, far
+        from the end's landing, and its next state ``s + v dt`` is safe (:meth:`_safe`):
+        then :meth:`step` does nothing else, and neither does this (the same arithmetic,
+        the same checks on arrays). Stops at the first cycle that is not such a cycle.
+
+        Args:
+            limit: most cycles to run.
+            s_before: the cycles end before reaching this path position [m] (an event mark).
+
+        Returns:
+            The path positions after each cycle run [m], shape (k,), k = 0..limit; the state
+            is after the last (unchanged when k = 0).
+        """
+        v = self.v
+        if (self.status != FeedStatus.MOVING or self._final is not None or self.stopping
+                or self.a != 0.0 or self.override <= HOLD_OVERRIDE or v <= 1e-9
+                or limit <= 0):
+            return _NO_CYCLES
+        n = self._n
+        i = self._node(self.s)
+        u = self._u[i]
+        if i < n and self._u[i + 1] < u:
+            u = self._u[i + 1]
+        if v != self.override * u:
+            return _NO_CYCLES
+        # step's landing test cannot pass before s_land: the stop distance only shrinks ahead
+        # (its limits are minima over the rest of the path), the distance left must shrink
+        lv_e = self._end_level(v)
+        reach = stop_distance(v, self._acc_q[lv_e](i, n), self._jerk_q[lv_e](i, n))
+        s_land = self._len - max(0.002, (reach + 1e-7) / 0.98) - 1e-9
+        dt = self.dt
+        ds = v * dt
+        k = min(limit, int((min(s_land, s_before) - self.s) / ds))
+        if k <= 0:
+            return _NO_CYCLES
+        path = np.full(k + 1, ds)
+        path[0] = self.s
+        np.cumsum(path, out=path)  # sequential sums: step's s + v dt, cycle after cycle
+        before, after = path[:-1], path[1:]
+        inv = self._inv_ds
+        tab = self.table
+        node = np.minimum(np.floor(before * inv + 0.5).astype(np.intp), n)
+        u_node = np.minimum(tab.vel_lim[node], tab.vel_lim[np.minimum(node + 1, n)])
+        ok = (self.override * u_node == v) & (before < s_land) & (after < s_before)
+        lo = np.minimum(np.floor(after * inv).astype(np.intp), n)
+        hi = np.floor((after + ds) * inv).astype(np.intp) + 1
+        hi = np.where(hi > n, n, np.where(hi <= lo, lo + 1, hi))
+        ok &= v <= tab.min_vel.query(lo, hi) * (1.0 + 1e-9)
+        ok &= v <= np.minimum(tab.brake[lo], tab.brake[np.minimum(lo + 1, n)]) + 1e-9
+        run = k if ok.all() else int(np.argmin(ok))
+        if run == 0:
+            return _NO_CYCLES
+        self.s = float(path[run])
+        self.jerk = 0.0
+        self._slow = 0
+        return after[:run]
 
     def _largest_safe(self, s: float, v: float, a: float, j_lo: float, j_hi: float,
                       jerk: float) -> tuple[float, float, float]:
@@ -1282,6 +1347,9 @@ class FeedrateGenerator:
         k = max(self.override, 1e-3)
         return self.table.nominal_time * frac / k
 
+
+_NO_CYCLES = np.empty(0)
+"""No cycle run (:meth:`FeedrateGenerator.cruise`)."""
 
 SAFE_JERK_HALVINGS = 1
 """Halvings of the jerk window in :meth:`FeedrateGenerator._largest_safe` (run when the ruckig

@@ -986,6 +986,11 @@ class Interpolator:
         fixed = blk.fixed_segment
         return fixed if fixed is not None else blk.path.segment_at(s)[0]
 
+    @staticmethod
+    def _next_mark(blk: _CpBlock, s: float) -> float:
+        """Path position [m] of the block's next event past ``s`` (inf when none is left)."""
+        return min((mark for mark, _, _ in blk.events if mark > s), default=math.inf)
+
     def _cp_after(self, blk: _CpBlock, feed: FeedStatus, segment: int) -> None:
         """The state after a CP cycle whose feed says ``feed`` (``q`` is already set): the
         block done, held (a pause, a stop or override 0) or still moving."""
@@ -1015,7 +1020,22 @@ class Interpolator:
         path_a: list[float] = []
         feed = FeedStatus.MOVING
         failure = ""
-        for j in range(pos.shape[0]):
+        rows = pos.shape[0]
+        j = 0
+        while j < rows:
+            # (a cruise has no acceleration: the next event is looked up only then)
+            cruise = gen.cruise(rows - j, self._next_mark(blk, gen.s)) if gen.a == 0.0 else None
+            if cruise is not None and cruise.size:  # cycles at a constant feed, no event: at once
+                k = cruise.size
+                for _ in range(k):
+                    self.time += self.dt
+                path_s.extend(cruise.tolist())
+                path_v.extend([gen.v] * k)
+                path_a.extend([0.0] * k)
+                seg[j:j + k] = (blk.fixed_segment if blk.fixed_segment is not None
+                                else blk.path.segments_at(cruise))
+                j += k
+                continue
             self.time += self.dt
             s_before = gen.s
             try:
@@ -1030,6 +1050,7 @@ class Interpolator:
             path_v.append(gen.v)
             path_a.append(gen.a)
             seg[j] = self._cp_passed(blk, s_before)
+            j += 1
             if feed != FeedStatus.MOVING or len(self._events) > fired:
                 break
         m = len(path_s)

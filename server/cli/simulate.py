@@ -255,7 +255,10 @@ def simulate(args: argparse.Namespace, check: CheckReport) -> dict[str, Any]:
         Path(args.trace).write_text(csv_text, encoding="utf-8")
     span = (progress.virtual_span[1] - progress.virtual_span[0] if progress.virtual_span
             else sim_time)
-    chambers = progress.chamber_times(sim_time) or dict(check.chambers)
+    # the controller counts each chamber's cycles; the state stream (20 Hz of wall time, so
+    # a second of virtual time apart at 20x) only when the reply has no count
+    chambers = (dict(result.get("chambers") or {}) or progress.chamber_times(sim_time)
+                or dict(check.chambers))
     return {
         "recipe": check.recipe,
         "outcome": result.get("outcome", "completed"),

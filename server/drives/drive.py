@@ -26,7 +26,7 @@ from server.bus.codecs import (
     Injection,
 )
 from server.drives import cia402
-from server.drives.model import AxisModel, Trace
+from server.drives.model import MAX_CHUNK, AxisModel, Trace
 from server.drives.monitor import REACTIONS, Monitor, Reaction
 from server.drives.params import SAMPLE_PERIOD, DriveParams
 
@@ -323,44 +323,64 @@ class Drive:
                                   >= 0.999 * self.params.max_current)
 
     def _run(self, refs: np.ndarray, check_following: bool) -> int:
-        """Run powered samples with monitoring; returns how many were played."""
+        """Run powered samples with monitoring; returns how many were played.
+
+        Chunks in which nothing happens (no limit, no fault, see :meth:`AxisModel.try_fast`)
+        advance in closed form; any other chunk runs through :meth:`AxisModel.run` and the
+        monitor, then the closed form resumes. Injected faults take the monitored path.
+        """
         done = 0
         n = refs.shape[0]
-        if check_following and not self.injections:
-            model = self.model
-            while done < n:
-                chunk = refs[done:done + 8]
-                quiet = model.try_fast(chunk)
-                if quiet is None:
+        quiet = check_following and not self.injections
+        while done < n:
+            if quiet:
+                done += self._run_quiet(refs[done:])
+                if done == n:
                     break
-                fe_max, self._measured = quiet
-                if fe_max > self._fe_max:
-                    self._fe_max = fe_max
-                done += chunk.shape[0]
-            if done:
-                self.sample += done
-                self._encoder_age += done
-                self._limit_active = False
-                self.monitor.fe_count = 0
-            if done == n:
-                return n
-        rest = refs[done:]
-        trace = self.model.run(rest, jammed=self._jammed, frozen_encoder=self._frozen)
-        if Injection.OVERCURRENT in self.injections:
-            trace.peak_current[:] = 2.0 * self.params.overcurrent_trip
-        age = self._encoder_age if self._frozen is not None else None
-        trip = self.monitor.check(trace, overcurrent=Injection.OVERCURRENT in self.injections,
-                                  check_following=check_following, encoder_age=age)
-        if (trip is not None and self.state == State.FAULT_REACTION_ACTIVE
-                and REACTIONS[trip.code] != Reaction.DISABLE):
-            trip = None  # already ramping down: only a fault that needs the power off counts
-        if trip is None:
+            rest = refs[done:done + MAX_CHUNK] if quiet else refs[done:]
+            trace = self.model.run(rest, jammed=self._jammed, frozen_encoder=self._frozen)
+            if Injection.OVERCURRENT in self.injections:
+                trace.peak_current[:] = 2.0 * self.params.overcurrent_trip
+            age = self._encoder_age if self._frozen is not None else None
+            trip = self.monitor.check(trace, overcurrent=Injection.OVERCURRENT in self.injections,
+                                      check_following=check_following, encoder_age=age)
+            if (trip is not None and self.state == State.FAULT_REACTION_ACTIVE
+                    and REACTIONS[trip.code] != Reaction.DISABLE):
+                trip = None  # already ramping down: only a fault that needs the power off counts
+            if trip is not None:
+                self.model.restore(trace, trip.index)
+                self._account(trace, trip.index + 1)
+                self.raise_fault(trip.code, trip.detail)
+                return done + trip.index + 1
             self._account(trace, rest.shape[0])
-            return n
-        self.model.restore(trace, trip.index)
-        self._account(trace, trip.index + 1)
-        self.raise_fault(trip.code, trip.detail)
-        return done + trip.index + 1
+            done += rest.shape[0]
+        return n
+
+    def _run_quiet(self, refs: np.ndarray) -> int:
+        """The leading quiet chunks of ``refs`` in closed form; returns how many samples."""
+        model = self.model
+        done = 0
+        n = refs.shape[0]
+        if n >= 2 * MAX_CHUNK:  # a virtual-time frame: its quiet chunks at once
+            done, fe_max = model.try_fast_chunks(refs)
+            if done:
+                self._measured = model.position
+                self._fe_max = max(self._fe_max, fe_max)
+        while done < n:
+            chunk = refs[done:done + MAX_CHUNK]
+            quiet = model.try_fast(chunk)
+            if quiet is None:
+                break
+            fe_max, self._measured = quiet
+            if fe_max > self._fe_max:
+                self._fe_max = fe_max
+            done += chunk.shape[0]
+        if done:
+            self.sample += done
+            self._encoder_age += done
+            self._limit_active = False
+            self.monitor.fe_count = 0
+        return done
 
     def _play_stream(self, samples: np.ndarray, present: np.ndarray) -> int:
         n = samples.shape[0]

@@ -31,7 +31,9 @@ stayed in the friction regime it started in); from the first tick that breaks a 
 the sample is re-run tick by tick and :meth:`AxisModel.run` then resumes closed form. Both
 paths compute the same discrete system; ``tests/test_drive_model.py`` checks that they agree
 to rounding (1e-9 rad at the motor). :meth:`AxisModel.try_fast` folds the drive's monitoring
-limits into the same product, so a quiet chunk costs one matrix-vector product.
+limits into the same product, so a quiet chunk costs one matrix-vector product, and
+:meth:`AxisModel.try_fast_chunks` tests a virtual-time frame's 30 chunks with one lifted product
+for the states at their boundaries and one matrix product for all their checks.
 """
 
 from __future__ import annotations
@@ -48,14 +50,59 @@ from server.drives.params import SAMPLE_PERIOD, TICK, TICKS_PER_SAMPLE, DrivePar
 MAX_CHUNK = 8
 """Most samples advanced by one closed-form step."""
 
+BULK_CHUNKS = 30
+"""Most 8-sample chunks in one product of :meth:`AxisModel.try_fast_chunks` (a 240-sample
+virtual-time frame)."""
+
 _BAND = 0
 _SLIDING = 1
 _PLUS = 1
 _MINUS = 2
 
 
+@dataclass(frozen=True)
+class _BulkMatrices:
+    """:meth:`AxisModel.try_fast_chunks` for one friction regime (row vectors throughout)."""
+
+    check: np.ndarray
+    """(34, checks): a chunk's ``[z0, 9 samples, T_d, 1]`` to its check rows (FE rows last)."""
+    n_fe: int
+    """Following-error rows at the end of the check rows."""
+    inputs_to_z: np.ndarray
+    """(27, 5): the 9 samples' part of the state after a chunk."""
+    tail_to_z: np.ndarray
+    """(2, 5): the ``[T_d, 1]`` part of the state after a chunk."""
+    powers: np.ndarray
+    """(5, 5 B): ``[P, P^2, .., P^B]``, P the chunk's state map."""
+    lifted: np.ndarray
+    """(5 B, 5 B): block ``(j, c)`` is ``P^(c - j)`` for ``j <= c``: the inputs of chunk j in
+    the state after chunk c."""
+
+
+def _bulk_matrices(fast: tuple[np.ndarray, int, int]) -> _BulkMatrices:
+    """The lifted matrices of :meth:`AxisModel.try_fast_chunks` from the 8-sample
+    :meth:`AxisModel.try_fast` matrix ``fast`` of the same regime."""
+    mat_t, n_check, n_fe = fast
+    to_z = mat_t[:, n_check:]
+    n_in = 3 * (MAX_CHUNK + 1)
+    step = to_z[:5]
+    powers = [np.eye(5)]
+    for _ in range(BULK_CHUNKS):
+        powers.append(powers[-1] @ step)
+    lifted = np.zeros((5 * BULK_CHUNKS, 5 * BULK_CHUNKS))
+    for j in range(BULK_CHUNKS):
+        for c in range(j, BULK_CHUNKS):
+            lifted[5 * j:5 * j + 5, 5 * c:5 * c + 5] = powers[c - j]
+    return _BulkMatrices(
+        check=np.ascontiguousarray(mat_t[:, :n_check]), n_fe=n_fe,
+        inputs_to_z=np.ascontiguousarray(to_z[5:5 + n_in]),
+        tail_to_z=np.ascontiguousarray(to_z[5 + n_in:]),
+        powers=np.hstack(powers[1:]), lifted=lifted)
+
+
 _MATRIX_CACHE: dict[DriveParams, tuple[list[list[np.ndarray]],
-                                        list[list[tuple[np.ndarray, int, int]]]]] = {}
+                                        list[list[tuple[np.ndarray, int, int]]],
+                                        list[_BulkMatrices]]] = {}
 
 
 @functools.lru_cache(maxsize=4)
@@ -154,14 +201,17 @@ class AxisModel:
         ]
         cached = _MATRIX_CACHE.get(p)
         if cached is None:
-            cached = ([self._chunk_matrices(regime) for regime in (_BAND, _SLIDING)],
-                      [self._fast_matrices(regime) for regime in (_BAND, _PLUS, _MINUS)])
+            fast = [self._fast_matrices(regime) for regime in (_BAND, _PLUS, _MINUS)]
+            cached = ([self._chunk_matrices(regime) for regime in (_BAND, _SLIDING)], fast,
+                      [_bulk_matrices(f[MAX_CHUNK - 1]) for f in fast])
             if len(_MATRIX_CACHE) >= 32:
                 _MATRIX_CACHE.pop(next(iter(_MATRIX_CACHE)))
             _MATRIX_CACHE[p] = cached
-        self._chunks, self._fast = cached  # read-only, shared by the models of equal params
+        # read-only, shared by the models of equal params
+        self._chunks, self._fast, self._bulk = cached
         self._tails = [np.array([self.tload, 1.0]), np.array([self.tload - self.tc, 1.0]),
                        np.array([self.tload + self.tc, 1.0])]
+        self._tail_drive = [t @ b.tail_to_z for t, b in zip(self._tails, self._bulk, strict=True)]
         self.z = np.zeros(5)
         self.prev = np.zeros(3)
         self.set_position(position)
@@ -221,8 +271,7 @@ class AxisModel:
             check fails; then the state is unchanged and the caller takes :meth:`run`.
         """
         k = samples.shape[0]
-        w0 = self.z[1]
-        regime = _BAND if -self.wband <= w0 <= self.wband else _PLUS if w0 > 0.0 else _MINUS
+        regime = self._regime(float(self.z[1]))
         mat_t, n_check, n_fe = self._fast[regime][k - 1]
         y = np.concatenate((self.z, self.prev, samples.ravel(), self._tails[regime])) @ mat_t
         checks = np.abs(y[:n_check])
@@ -232,6 +281,77 @@ class AxisModel:
         self.prev = samples[k - 1].copy()
         return (float(checks[n_check - n_fe:].max()) * self.params.following_error_window,
                 float(self.z[2]) / self.ratio)
+
+    def try_fast_chunks(self, samples: np.ndarray) -> tuple[int, float]:
+        """Advance the leading run of whole 8-sample chunks in which nothing happens, at once.
+
+        The same test as :meth:`try_fast`, chunk after chunk, for up to :data:`BULK_CHUNKS`
+        chunks per product: the states at the chunk boundaries are one lifted product of the
+        chunks' inputs (the friction regime of the first chunk is assumed throughout and
+        checked afterwards at every boundary), then every chunk's check rows are one matrix
+        product. A quiet frame of 240 samples costs about 87 us, six calls of :meth:`try_fast`
+        (15 us each) instead of thirty.
+
+        Args:
+            samples: shape (k, 3), joint units; only the first ``8 * (k // 8)`` are used.
+
+        Returns:
+            ``(samples advanced, max |following error| over them [m or rad])``; the state is
+            at the end of the last quiet chunk (unchanged when the first one is not quiet).
+        """
+        done = 0
+        fe_max = 0.0
+        n_chunks = samples.shape[0] // MAX_CHUNK
+        while done < n_chunks:
+            count = min(n_chunks - done, BULK_CHUNKS)
+            quiet, fe = self._fast_bulk(samples[MAX_CHUNK * done:MAX_CHUNK * (done + count)],
+                                        count)
+            done += quiet
+            fe_max = max(fe_max, fe)
+            if quiet < count:
+                break
+        return MAX_CHUNK * done, fe_max
+
+    def _regime(self, w: float) -> int:
+        """Friction regime of :meth:`try_fast` at motor speed ``w`` [rad/s]."""
+        return _BAND if -self.wband <= w <= self.wband else _PLUS if w > 0.0 else _MINUS
+
+    def _fast_bulk(self, samples: np.ndarray, count: int) -> tuple[int, float]:
+        """:meth:`try_fast_chunks` for ``count`` chunks (``samples`` has 8 count rows)."""
+        regime = self._regime(float(self.z[1]))
+        bulk = self._bulk[regime]
+        # x: one row per chunk, [z at its start, the sample before it, its 8, T_d, 1]
+        tail = 8 + 3 * MAX_CHUNK
+        x = np.empty((count, tail + 2))
+        x[:, 8:tail] = samples.reshape(count, 3 * MAX_CHUNK)
+        x[0, 5:8] = self.prev
+        x[1:, 5:8] = samples[MAX_CHUNK - 1:-1:MAX_CHUNK]
+        x[:, tail:] = self._tails[regime]
+        drive = x[:, 5:tail] @ bulk.inputs_to_z + self._tail_drive[regime]
+        n = 5 * count
+        ends = (self.z @ bulk.powers[:, :n] + drive.ravel() @ bulk.lifted[:n, :n]
+                ).reshape(count, 5)
+        x[0, :5] = self.z
+        x[1:, :5] = ends[:-1]
+        checks = np.abs(x @ bulk.check)
+        w = x[:, 1]  # at each chunk's start: in the regime assumed
+        if regime == _BAND:
+            quiet = np.abs(w) <= self.wband
+        elif regime == _PLUS:
+            quiet = w > self.wband
+        else:
+            quiet = w < -self.wband
+        if checks.max() <= 1.0 and quiet.all():  # the common case
+            accepted = count
+        else:
+            quiet &= checks.max(axis=1) <= 1.0
+            accepted = count if quiet.all() else int(np.argmin(quiet))
+        if not accepted:
+            return 0, 0.0
+        self.z = ends[accepted - 1].copy()
+        self.prev = samples[MAX_CHUNK * accepted - 1].copy()
+        fe = float(checks[:accepted, -bulk.n_fe:].max()) * self.params.following_error_window
+        return accepted, fe
 
     def run(self, samples: np.ndarray, *, jammed: bool = False,
             frozen_encoder: float | None = None, closed_form: bool = True) -> Trace:
