@@ -15,7 +15,13 @@ from agebot_core.checks.collision import (
     segment_box_distance,
 )
 from agebot_core.checks.limits import LimitViolation, check_trajectory, pm_margins
-from agebot_core.checks.preflight import CheckIssue, CheckReport, Samples, check_recipe
+from agebot_core.checks.preflight import (
+    CheckIssue,
+    CheckReport,
+    Samples,
+    check_recipe,
+    sample_program,
+)
 
 __all__ = [
     "BODY_NAMES",
@@ -33,5 +39,6 @@ __all__ = [
     "check_trajectory",
     "pm_margins",
     "robot_capsules",
+    "sample_program",
     "segment_box_distance",
 ]

@@ -35,6 +35,7 @@ from agebot_core.frames import Cell
 from agebot_core.kinematics.geometry import link_points
 from agebot_core.kinematics.pm import pm_forward_codes
 from agebot_core.params import DEFAULT_PARAMS, RobotParams
+from agebot_core.recipe._program import Planner
 from agebot_core.recipe.compiler import (
     CompiledMotion,
     CompiledRecipe,
@@ -191,15 +192,22 @@ Sampler = Callable[[CompiledRecipe, float], Samples]
 """Samples a compiled recipe at the given period (the default runs the interpolator)."""
 
 
-def sample_program(compiled: CompiledRecipe, dt: float = DT) -> Samples:
+def sample_program(compiled: CompiledRecipe, dt: float = DT, plan: Planner | None = None
+                   ) -> Samples:
     """Run the recipe's motion program through the interpolator, sample by sample.
+
+    Args:
+        compiled: the recipe.
+        dt: sample period [s].
+        plan: plans the program, ``(program, start, params) -> (blocks, end)``;
+            ``compile_program`` when None (a caller's own can keep the plan to run it).
 
     Raises:
         AgebotError: when the planner refuses a segment (the message names it).
     """
     from agebot_core.recipe._program import sample_compiled
 
-    return sample_compiled(compiled, dt)
+    return sample_compiled(compiled, dt, plan)
 
 
 def _position(located: _Located | None, path: str) -> tuple[int | None, int | None]:

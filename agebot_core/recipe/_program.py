@@ -13,6 +13,7 @@ Its durations are therefore upper bounds of the interpolator's.
 from __future__ import annotations
 
 import importlib
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -235,8 +236,20 @@ STALL_TIME = 5.0
 """A motion segment whose setpoints stand still this long means the planner is stuck [s]."""
 
 
-def interpolator_samples(compiled: CompiledRecipe, dt: float) -> Samples:
+Planner = Callable[[Any, np.ndarray, Any], tuple[list[Any], np.ndarray]]
+"""Plans a motion program: ``(program, start joints, params) -> (blocks, end joints)``, as
+``agebot_core.planning.compile_program``."""
+
+
+def interpolator_samples(compiled: CompiledRecipe, dt: float,
+                         plan: Planner | None = None) -> Samples:
     """The recipe's program run through the planning package's interpolator at ``dt``.
+
+    Args:
+        compiled: the recipe.
+        dt: sample period [s].
+        plan: plans the program as ``compile_program(program, start, params)`` does (the
+            default); a caller's own keeps the plan it makes, to run it afterwards.
 
     Raises:
         SegmentError: the planner refuses a segment, fails while running, stalls (no motion
@@ -254,9 +267,14 @@ def interpolator_samples(compiled: CompiledRecipe, dt: float) -> Samples:
         return ""
 
     program = build_program(compiled)
-    ip = Interpolator(compiled.params, dt, compiled.start.joints_array)
+    start = compiled.start.joints_array
+    ip = Interpolator(compiled.params, dt, start)
     try:
-        ip.load(program)
+        if plan is None:
+            ip.load(program)
+        else:
+            blocks, end = plan(program, start, compiled.params)
+            ip.load_compiled(blocks, end, start)
     except PlanningError as exc:
         k = getattr(exc, "segment", None)
         raise SegmentError(str(exc), where(k) if isinstance(k, int) else "") from None
@@ -310,10 +328,12 @@ def _nominal(item: Any) -> float:
     return float(getattr(item, "duration", 0.0))
 
 
-def sample_compiled(compiled: CompiledRecipe, dt: float) -> Samples:
-    """2 kHz samples of the recipe: the interpolator's when the planner has one."""
+def sample_compiled(compiled: CompiledRecipe, dt: float, plan: Planner | None = None
+                    ) -> Samples:
+    """2 kHz samples of the recipe: the interpolator's (planned by ``plan``, see
+    :func:`interpolator_samples`) when the planner has one."""
     try:
         importlib.import_module("agebot_core.planning.interpolator")
     except ImportError:
         return reference_samples(compiled, dt)
-    return interpolator_samples(compiled, dt)
+    return interpolator_samples(compiled, dt, plan)

@@ -9,6 +9,7 @@ Step mode runs one recipe step per ``recipes/step``.
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import multiprocessing
 import pickle
@@ -23,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from agebot_core.checks import check_recipe
+from agebot_core.checks import check_recipe, sample_program
 from agebot_core.frames import Cell
 from agebot_core.params import RobotParams
 from agebot_core.planning import MotionProgram, compile_program
@@ -41,19 +42,51 @@ CHECK_TIMEOUT_S = 300.0
 log = logging.getLogger(__name__)
 
 
+_KEPT_PLAN: dict[bytes, tuple[list[bytes], np.ndarray]] = {}
+"""In the worker process: the plan of the recipe checked last there (its blocks pickled, the
+end joints), by :func:`_plan_key`. Running a recipe after its check plans the same program from
+the same joints: :func:`plan_in_worker` takes it from here instead (the degreasing example's
+plan is 10 s of CPU and 55 MB pickled)."""
+
+
+def _plan_key(program: MotionProgram, start: np.ndarray, params: RobotParams) -> bytes:
+    blob = pickle.dumps((program, np.asarray(start, dtype=float).tobytes(), params),
+                        protocol=pickle.HIGHEST_PROTOCOL)
+    return hashlib.sha256(blob).digest()
+
+
+def _plan_and_keep(program: MotionProgram, start: np.ndarray, params: RobotParams
+                   ) -> tuple[list[Any], np.ndarray]:
+    """``compile_program``, keeping the plan in :data:`_KEPT_PLAN` (before it is run)."""
+    key = _plan_key(program, start, params)  # first: planning caches things on the program
+    blocks, end = compile_program(program, start, params)
+    _KEPT_PLAN.clear()
+    _KEPT_PLAN[key] = (
+        [pickle.dumps(b, protocol=pickle.HIGHEST_PROTOCOL) for b in blocks], end.copy())
+    return blocks, end
+
+
 def check_in_worker(text: str, source: str, params: RobotParams, cell: Cell,
                     points: dict[str, Any], start: Any) -> dict[str, Any]:
-    """Load and check a recipe (runs in the check worker process)."""
+    """Load and check a recipe (runs in the check worker process); its plan is kept."""
     loaded = load_recipe_located(text, source)
-    return dict(check_recipe(loaded, params, cell, points, start).as_dict())
+
+    def sampler(compiled: CompiledRecipe, dt: float) -> Any:
+        return sample_program(compiled, dt, plan=_plan_and_keep)
+
+    return dict(check_recipe(loaded, params, cell, points, start, sampler=sampler).as_dict())
 
 
 def plan_in_worker(program: MotionProgram, start: np.ndarray, params: RobotParams
                    ) -> tuple[list[bytes], np.ndarray]:
-    """Plan a recipe's motion program from ``start`` (runs in the worker process).
+    """Plan a recipe's motion program from ``start`` (runs in the worker process), or take
+    the plan its check kept.
 
     Returns each block pickled on its own (see :func:`unpickle_blocks`) and the end joints.
     """
+    kept = _KEPT_PLAN.get(_plan_key(program, start, params))
+    if kept is not None:
+        return kept
     blocks, end = compile_program(program, start, params)
     return [pickle.dumps(b, protocol=pickle.HIGHEST_PROTOCOL) for b in blocks], end
 
