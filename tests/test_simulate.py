@@ -34,20 +34,38 @@ steps:
 """
 
 
-def test_a_refused_recipe_starts_nothing(monkeypatch: pytest.MonkeyPatch,
-                                         capsys: pytest.CaptureFixture[str]) -> None:
-    started: list[object] = []
-    monkeypatch.setattr(simulate, "Cell", lambda *a, **k: started.append(a))
+def test_a_refused_recipe_runs_nothing(tmp_path: Path, capsys: pytest.CaptureFixture[str]
+                                       ) -> None:
+    """The check (beside the cell's start) refuses a recipe that hits a wall: exit 1, the
+    report, no run and no report file."""
     path = RECIPES_DIR / "broken" / "check" / "wall-collision.yaml"
-    assert simulate.main([str(path)]) == 1
+    report = tmp_path / "report.json"
+    assert simulate.main([str(path), "--inproc-drives", "--no-progress",
+                          "--report", str(report)]) == 1
     out = capsys.readouterr().out
     assert "collision" in out and "nothing was run" in out
+    assert not report.exists()
+
+
+def test_a_recipe_error_starts_nothing(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
+                                       capsys: pytest.CaptureFixture[str]) -> None:
+    started: list[object] = []
+    monkeypatch.setattr(simulate, "Cell", lambda *a, **k: started.append(a))
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(SMALL.replace("speed: 200}", "sped: 200}", 1), encoding="utf-8")
+    assert simulate.main([str(bad)]) == 1
+    out = capsys.readouterr().out
+    assert "sped" in out and "nothing was run" in out
     assert started == []
 
 
 def test_usage_errors_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert simulate.main([str(tmp_path / "missing.yaml")]) == 2
     assert simulate.main(["--port", "x", "r.yaml"]) == 2
+    recipe = tmp_path / "small.yaml"
+    recipe.write_text(SMALL, encoding="utf-8")
+    assert simulate.main([str(recipe), "--points", str(tmp_path / "none.json")]) == 2
+    assert simulate.main([str(recipe), "--start", "1,2,3"]) == 2
     assert capsys.readouterr().err
 
 
@@ -122,3 +140,20 @@ def test_trace_x_commanded_is_the_forward_kinematics_of_every_row(tmp_path: Path
     assert raw.stat().st_size == 8200 * table.shape[1] * 8
     csv = csv_from_raw(raw, tmp_path / "run.csv", DEFAULT_PARAMS)
     assert csv.read_text(encoding="utf-8") == rec.to_csv() and not raw.exists()
+
+
+def test_taught_points_reach_the_simulated_cell(tmp_path: Path) -> None:
+    """A recipe that names a taught point (``--points``) runs: the cell's own check of the
+    upload finds the point in its scratch store."""
+    recipe = tmp_path / "taught.yaml"
+    recipe.write_text(SMALL.replace(
+        "  above_wash: {frame: PCS, pcs: washing, X: [0, 150, 0, 90, 0, 0, 0]}\n", ""),
+        encoding="utf-8")
+    points = tmp_path / "points.json"
+    points.write_text(json.dumps({"above_wash": {
+        "frame": "PCS", "pcs": "washing", "values": [0, 150, 0, 90, 0, 0, 0], "elbow": 1}}))
+    report_path = tmp_path / "report.json"
+    code = simulate.main([str(recipe), "--points", str(points), "--inproc-drives",
+                          "--no-progress", "--timeout", "120", "--report", str(report_path)])
+    assert code == 0
+    assert json.loads(report_path.read_text())["outcome"] == "completed"

@@ -334,20 +334,35 @@ def _brake_pass(ue: np.ndarray, acc: np.ndarray, jerk: np.ndarray, h: float,
     (a tight corner) costs its own low limits only once the feed is in it.
     """
     n1 = ue.size
-    reach = stop_distance(float(ue.max()), float(acc.min()), float(jerk.min()))
+    a_min, j_min = float(acc.min()), float(jerk.min())
+    reach = stop_distance(float(ue.max()), a_min, j_min)
     width = int(min(n1 - 1, math.ceil(reach / h) + 2))
-    a_w = acc.copy()
-    j_w = jerk.copy()
     pref = ue.copy()
     best = None if b0 is None else b0.copy()
+    # the nodes i still open, with the lowest limits between i and i + k: a node closes when
+    # no brake of k or more steps can change it any more (the others cost nothing)
+    idx = np.arange(n1)
+    a_w = acc.copy()
+    j_w = jerk.copy()
     for k in range(1, width + 1):
-        m = n1 - k
-        a_w = np.minimum(a_w[:m], acc[k:])
-        j_w = np.minimum(j_w[:m], jerk[k:])
-        pref[:m] = np.minimum(pref[:m], speed_for_distance(k * h, ue[k:], a_w, j_w))
+        open_ = idx < n1 - k
+        if best is None:  # no brake of k steps or more ends under this, at any limits
+            floor = float(speed_for_distance(k * h, 0.0, a_min, j_min))
+            open_ &= pref[idx] > floor * (1.0 - 1e-9)
+        else:  # pref only falls and best only rises: a chained brake cannot beat best
+            open_ &= pref[idx] > best[idx]
+        if not open_.all():
+            idx, a_w, j_w = idx[open_], a_w[open_], j_w[open_]
+            if idx.size == 0:
+                break
+        ahead = idx + k
+        a_w = np.minimum(a_w, acc[ahead])
+        j_w = np.minimum(j_w, jerk[ahead])
+        here = np.minimum(pref[idx], speed_for_distance(k * h, ue[ahead], a_w, j_w))
+        pref[idx] = here
         if best is not None and b0 is not None:
-            cand = np.minimum(pref[:m], speed_for_distance(k * h, b0[k:], a_w, j_w))
-            best[:m] = np.maximum(best[:m], cand)
+            cand = np.minimum(here, speed_for_distance(k * h, b0[ahead], a_w, j_w))
+            best[idx] = np.maximum(best[idx], cand)
     return pref if best is None else best
 
 

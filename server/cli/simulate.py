@@ -1,6 +1,8 @@
 """``agebot simulate RECIPE``: a recipe through the full stack in virtual time.
 
-1. The pre-flight check (as ``agebot check``); a refused recipe is not simulated (exit 1).
+1. The pre-flight check (as ``agebot check``), beside the cell's start (2.) and its own check
+   of the upload (the same taught points: ``--points`` and ``--data-dir`` are copied into the
+   cell's scratch store); a refused recipe is not run (exit 1).
 2. An embedded Zenoh router on a free loopback port (multicast scouting off), the controller
    process (``agebot controller --virtual-time``, with a scratch store) and seven
    ``agebot drive --virtual-time`` processes started at the recipe's start joints; with
@@ -31,6 +33,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -39,9 +42,19 @@ import numpy as np
 from agebot_core.checks.limits import check_trajectory
 from agebot_core.checks.preflight import CheckReport
 from agebot_core.params import AXIS_NAMES, ROTARY_AXES, RobotParams
+from agebot_core.recipe import RecipeError
 from agebot_core.recipe.compiler import DEFAULT_START
 from server.bus.zenoh_session import free_port
-from server.cli.recipe_cmd import UsageError, _Parser, add_common_arguments, run_check
+from server.cli.recipe_cmd import (
+    UsageError,
+    _Parser,
+    add_common_arguments,
+    load_configs,
+    load_points,
+    parse_start,
+    run_check,
+)
+from server.recipes import load_recipe_file
 
 DT = 0.0005
 ROBOT_ID = "agebot1"
@@ -210,35 +223,68 @@ def _scratch_dir() -> Iterator[Path]:
         yield Path(d)
 
 
-def simulate(args: argparse.Namespace, check: CheckReport) -> dict[str, Any]:
-    """Run the checked recipe through the stack; returns the run report."""
+class Refused(Exception):
+    """The pre-flight check refuses the recipe: nothing is run."""
+
+    def __init__(self, report: CheckReport) -> None:
+        super().__init__("the check refuses the recipe")
+        self.report = report
+
+
+def _store_points(data_dir: Path, points: dict[str, dict[str, Any]]) -> None:
+    """Put the taught points the check used into the simulated cell's store."""
+    from server.store import Store
+
+    store = Store(data_dir)
+    try:
+        with store.transaction():
+            for name, point in points.items():
+                store.save_point(name, point["frame"], point["values"], pcs=point.get("pcs"),
+                                 elbow=int(point.get("elbow", 1)), who="agebot simulate")
+    finally:
+        store.close()
+
+
+def simulate(args: argparse.Namespace, checking: Future[CheckReport]) -> dict[str, Any]:
+    """Run the recipe through the stack once ``checking`` (its pre-flight check, which runs
+    meanwhile: the cell starts and checks the upload in its own process) has passed; returns
+    the run report.
+
+    Raises:
+        Refused: the check refuses the recipe (the cell was started, nothing moved).
+    """
     from server.bus.config import load_robot_config
 
     params, _ = load_robot_config(args.config)
-    from server.cli.recipe_cmd import parse_start
-
     start = parse_start(args.start) or list(DEFAULT_START)
     text = Path(args.recipe).read_text(encoding="utf-8")
     endpoint = f"tcp/127.0.0.1:{args.port or free_port()}"
     progress = Progress(not args.no_progress)
-    with _scratch_dir() as data_dir, Cell(args, endpoint, start, data_dir):
-        robot = _connect(endpoint)
-        try:
-            sub = robot.subscribe_state(progress.on_state)
-            robot.acquire("agebot-simulate")
-            robot.enable()
-            uploaded = robot.upload_recipe(text)
-            name = str(uploaded.get("name") or check.recipe)
-            wall0 = time.monotonic()
-            result = robot.run_recipe(name, wait=True, timeout=args.timeout)
-            wall_end = time.monotonic()
-            # the run records its own 2 kHz trace into the cell's data dir (ours): read it
-            # there, not through trace/last (a minute of trace is ~100 MB of CSV)
-            run = next(r for r in robot.recipe_runs() if r["id"] == result.get("run"))
-            csv_text = Path(run["trace_path"]).read_text(encoding="utf-8")
-            sub.close()
-        finally:
-            robot.close()
+    with _scratch_dir() as data_dir:
+        points = load_points(args.points, args.data_dir)
+        if points:
+            _store_points(data_dir, points)
+        with Cell(args, endpoint, start, data_dir):
+            robot = _connect(endpoint)
+            try:
+                sub = robot.subscribe_state(progress.on_state)
+                robot.acquire("agebot-simulate")
+                robot.enable()
+                uploaded = robot.upload_recipe(text)
+                check = checking.result()
+                if not check.ok:
+                    raise Refused(check)
+                name = str(uploaded.get("name") or check.recipe)
+                wall0 = time.monotonic()
+                result = robot.run_recipe(name, wait=True, timeout=args.timeout)
+                wall_end = time.monotonic()
+                # the run records its own 2 kHz trace into the cell's data dir (ours): read it
+                # there, not through trace/last (a minute of trace is ~100 MB of CSV)
+                run = next(r for r in robot.recipe_runs() if r["id"] == result.get("run"))
+                csv_text = Path(run["trace_path"]).read_text(encoding="utf-8")
+                sub.close()
+            finally:
+                robot.close()
     progress.finish()
     # the real-time factor is the simulation's: from the first state that shows the recipe
     # moving to the first that shows it at rest; planning it (before that) and storing the
@@ -311,19 +357,34 @@ def main(argv: list[str]) -> int:
             return int(exc.code or 0)
         if not Path(args.recipe).is_file():
             raise UsageError(f"agebot simulate: {args.recipe}: no such file")
-        check = run_check(args)
+        # what is wrong with the command line or the recipe's YAML: before any process
+        load_configs(args.config, args.cell)
+        load_points(args.points, args.data_dir)
+        parse_start(args.start)
+        load_recipe_file(args.recipe)
     except UsageError as exc:
         print(str(exc), file=sys.stderr)
         return 2
-    if not check.ok:
-        print(check.text())
+    except RecipeError as exc:
+        print(CheckReport.from_recipe_error(exc).text())
         print("agebot simulate: the check refuses the recipe; nothing was run")
         return 1
-    try:
-        report = simulate(args, check)
-    except Exception as exc:  # a failed run is reported, the cell is already cleaned up
-        print(f"agebot simulate: the run failed: {type(exc).__name__}: {exc}", file=sys.stderr)
-        return 1
+    # the check (seconds of CPU) runs beside the cell's start and its own check of the upload
+    with ThreadPoolExecutor(1, thread_name_prefix="agebot-check") as pool:
+        checking = pool.submit(run_check, args)
+        try:
+            report = simulate(args, checking)
+        except Refused as refused:
+            print(refused.report.text())
+            print("agebot simulate: the check refuses the recipe; nothing was run")
+            return 1
+        except UsageError as exc:
+            print(str(exc), file=sys.stderr)
+            return 2
+        except Exception as exc:  # a failed run is reported, the cell is already cleaned up
+            print(f"agebot simulate: the run failed: {type(exc).__name__}: {exc}",
+                  file=sys.stderr)
+            return 1
     if args.report:
         Path(args.report).write_text(json.dumps(report, indent=2, allow_nan=False) + "\n",
                                      encoding="utf-8")
