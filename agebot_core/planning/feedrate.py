@@ -952,6 +952,8 @@ class FeedrateGenerator:
         self._top = len(self._speeds) - 1
         self._acc_q = [rm.query1 for rm in table.level_acc] + [table.min_acc.query1]
         self._jerk_q = [rm.query1 for rm in table.level_jerk] + [table.min_jerk.query1]
+        self._ramp_key: tuple[float, float, float] | None = None
+        self._ramp_last: tuple[int, float, float, float, int] | None = None
 
     # -- helpers -------------------------------------------------------------------------------
 
@@ -961,6 +963,18 @@ class FeedrateGenerator:
 
     def _ramp(self, s: float, v: float, a: float
               ) -> tuple[int, float, float, float, int] | None:
+        """:meth:`_ramp_of`, remembered for the last state asked: a cycle starts at the state
+        whose safety the last cycle tested (:meth:`_safe`), so it is asked twice in a row."""
+        key = (s, v, a)
+        if key == self._ramp_key:
+            return self._ramp_last
+        out = self._ramp_of(s, v, a)
+        self._ramp_key = key
+        self._ramp_last = out
+        return out
+
+    def _ramp_of(self, s: float, v: float, a: float
+                 ) -> tuple[int, float, float, float, int] | None:
         """The lowest speed level whose limits hold for ``(s, v, a)`` and for the ramp of the
         acceleration to zero from it (at that level's jerk limit, the lowest on its way).
 
