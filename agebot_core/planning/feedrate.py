@@ -1266,7 +1266,7 @@ class FeedrateGenerator:
             self.status = FeedStatus.DONE
         return self.status
 
-    def cruise(self, limit: int, s_before: float = math.inf) -> np.ndarray:
+    def cruise(self, limit: int, s_mark: float = math.inf) -> np.ndarray:
         """Run the cycles ahead that :meth:`step` would run at a constant speed, at once.
 
         A cruise cycle starts at the target speed ``override * U`` with no acceleration, far
@@ -1276,7 +1276,7 @@ class FeedrateGenerator:
 
         Args:
             limit: most cycles to run.
-            s_before: the cycles end before reaching this path position [m] (an event mark).
+            s_mark: the cycles end before reaching this path position [m] (an event mark).
 
         Returns:
             The path positions after each cycle run [m], shape (k,), k = 0..limit; the state
@@ -1301,7 +1301,7 @@ class FeedrateGenerator:
         s_land = self._len - max(0.002, (reach + 1e-7) / 0.98) - 1e-9
         dt = self.dt
         ds = v * dt
-        k = min(limit, int((min(s_land, s_before) - self.s) / ds))
+        k = min(limit, int((min(s_land, s_mark) - self.s) / ds))
         if k <= 0:
             return _NO_CYCLES
         path = np.full(k + 1, ds)
@@ -1312,7 +1312,7 @@ class FeedrateGenerator:
         tab = self.table
         node = np.minimum(np.floor(before * inv + 0.5).astype(np.intp), n)
         u_node = np.minimum(tab.vel_lim[node], tab.vel_lim[np.minimum(node + 1, n)])
-        ok = (self.override * u_node == v) & (before < s_land) & (after < s_before)
+        ok = (self.override * u_node == v) & (before < s_land) & (after < s_mark)
         lo = np.minimum(np.floor(after * inv).astype(np.intp), n)
         hi = np.floor((after + ds) * inv).astype(np.intp) + 1
         hi = np.where(hi > n, n, np.where(hi <= lo, lo + 1, hi))
