@@ -32,7 +32,13 @@ from agebot_core.recipe import RecipeError
 from agebot_core.recipe.compiler import CompiledRecipe, compile_recipe
 from server.api.validate import ApiError, flag, number, text
 from server.bus.realtime import background_worker, release_free_memory
-from server.controller.trace import TraceRecorder, csv_from_raw
+from server.controller.trace import (
+    TRACE_BUDGET_MB,
+    TRACE_KEEP_RUNS,
+    TraceRecorder,
+    csv_from_raw,
+    prune_run_traces,
+)
 from server.recipes.loader import LoadedRecipe, load_recipe_located
 from server.store import Store
 
@@ -106,8 +112,11 @@ class RecipeService:
 
     def __init__(self, store: Store, params: RobotParams, cell: Cell,
                  controller: Callable[[], Any], emit: Callable[[dict[str, Any]], None],
-                 data_dir: Path | None = None) -> None:
+                 data_dir: Path | None = None, trace_keep_runs: int = TRACE_KEEP_RUNS,
+                 trace_budget_mb: float = TRACE_BUDGET_MB) -> None:
         self.store = store
+        self.trace_keep_runs = trace_keep_runs
+        self.trace_budget_mb = trace_budget_mb
         self.p = params
         self.cell = cell
         self._controller = controller
@@ -271,9 +280,26 @@ class RecipeService:
                               trace_path=trace_path,
                               detail={"error": motion.error,
                                       "chambers": motion.meta.get("chamber_times", {})})
+        if trace_path is not None:
+            self._prune_traces()
         self._emit({"schema": "agebot.event/1", "t": time.time(), "kind": "recipe_done",
                     "recipe": name, "run": run_id, "outcome": outcome})
         release_free_memory()  # the run's feed tables are freed, its trace blocks replaced
+
+    def _prune_traces(self) -> None:
+        """Keep the newest run traces within the count and the disk budget; the older runs
+        stay in the store without a trace (a line runs a recipe hundreds of times a day)."""
+        try:
+            deleted = prune_run_traces(self.trace_dir, self.trace_keep_runs,
+                                       self.trace_budget_mb)
+        except OSError as exc:
+            log.warning("run traces not pruned: %s", exc)
+            return
+        if deleted:
+            self.store.forget_traces(deleted)
+            log.info("run traces of runs %s deleted (keep %d runs, %.0f MiB)",
+                     ", ".join(map(str, sorted(deleted))), self.trace_keep_runs,
+                     self.trace_budget_mb)
 
     def _save_trace(self, trace: TraceRecorder, path: Path) -> Path:
         """Write a run's trace CSV: the rows are dumped here (GIL released), the CSV is made in

@@ -34,6 +34,7 @@ from server.bus.realtime import hold_cpu_wakeup_latency, quiet_gc, realtime_zeno
 from server.bus.security import acl_config, credentials_for, load_profile, write_dictionary
 from server.bus.zenoh_session import open_session
 from server.cli.lifetime import SUPERVISOR_ENV
+from server.controller.trace import add_trace_arguments
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
@@ -58,6 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--connect", action="append", default=None,
                         help="use existing routers instead of embedding one")
     parser.add_argument("--data-dir", default="data", help="store folder (default ./%(default)s)")
+    add_trace_arguments(parser)
     parser.add_argument("--headless", action="store_true", help="no HMI")
     parser.add_argument("--host", default="127.0.0.1", help="HMI address (default loopback)")
     parser.add_argument("--http-port", type=int, default=8080, help="HMI port (default 8080)")
@@ -138,7 +140,8 @@ class Supervisor:
         latency = hold_cpu_wakeup_latency()  # for the cell's lifetime (see realtime)
         with realtime_zenoh_threads(30, enabled=not a.virtual_time):  # the router: every message
             self._open_sessions(secure, credentials)
-        extra = ["--data-dir", a.data_dir]
+        extra = ["--data-dir", a.data_dir, "--trace-keep-runs", str(a.trace_keep_runs),
+                 "--trace-budget-mb", repr(a.trace_budget_mb)]
         if a.cell:
             extra += ["--cell", a.cell]
         self.children["controller"] = Child("controller", self._child_argv("controller", *extra))

@@ -33,6 +33,7 @@ from server.bus.zenoh_session import open_session
 from server.cli.lifetime import watch_supervisor
 from server.controller.controller import STATE_PERIOD_S, Controller
 from server.controller.drive_link import DriveBus, DriveLink
+from server.controller.trace import add_trace_arguments
 from server.drives.inproc import InProcessDrives
 from server.store import Store
 
@@ -47,6 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--data-dir", default="data")
     parser.add_argument("--virtual-time", action="store_true")
     parser.add_argument("--secure", default=None)
+    add_trace_arguments(parser)
     parser.add_argument("--inproc-drives", action="store_true",
                         help="virtual time only: the seven drive models in this process, "
                         "called directly instead of over the Zenoh drive bus")
@@ -110,7 +112,9 @@ class ControllerProcess:
         from server.api.recipes import RecipeService
 
         return RecipeService(self.store, params, cell, lambda: self.controller,
-                             self.publish_event, data_dir=Path(self.args.data_dir))
+                             self.publish_event, data_dir=Path(self.args.data_dir),
+                             trace_keep_runs=self.args.trace_keep_runs,
+                             trace_budget_mb=self.args.trace_budget_mb)
 
     def publish_event(self, event: dict[str, Any]) -> None:
         """Publish one event (thread-safe)."""

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import argparse
 import io
+import math
+import re
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -15,6 +18,61 @@ from agebot_core.kinematics._xp import ARRAY
 from agebot_core.kinematics.sm import sm_forward_xp
 from agebot_core.params import AXIS_NAMES, DEFAULT_PARAMS, X_NAMES, RobotParams
 from agebot_core.units import joint_unit, joints_to_display, x_to_display, x_unit
+
+TRACE_KEEP_RUNS = 100
+"""Most recipe runs whose 2 kHz trace file is kept (``agebot serve --trace-keep-runs``)."""
+TRACE_BUDGET_MB = 2048.0
+"""Most disk space [MiB] that the kept run traces may take (``--trace-budget-mb``); a trace
+is ~1.3 MB per second of run (the degreasing example's 94 s: 120 MB)."""
+_RUN_TRACE = re.compile(r"run-(\d+)\.csv")
+
+
+def add_trace_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--trace-keep-runs`` and ``--trace-budget-mb`` (``agebot serve`` and the controller)."""
+    def at_least(kind: type[int] | type[float], low: float) -> Callable[[str], float]:
+        def parse(text: str) -> float:
+            try:
+                value = kind(text)
+            except ValueError:
+                raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+            if not value >= low or not math.isfinite(value):
+                raise argparse.ArgumentTypeError(f"{text} must be a number >= {low:g}")
+            return value
+        return parse
+
+    parser.add_argument("--trace-keep-runs", type=at_least(int, 1), default=TRACE_KEEP_RUNS,
+                        metavar="N", help="keep the 2 kHz traces of the last N recipe runs "
+                                          "(default %(default)s)")
+    parser.add_argument("--trace-budget-mb", type=at_least(float, 1.0),
+                        default=TRACE_BUDGET_MB, metavar="MB",
+                        help="most disk space of the kept run traces (default %(default)s MiB)")
+
+
+def prune_run_traces(trace_dir: Path, keep_runs: int = TRACE_KEEP_RUNS,
+                     budget_mb: float = TRACE_BUDGET_MB) -> list[int]:
+    """Delete the oldest run traces (``run-<id>.csv``) beyond ``keep_runs`` files or
+    ``budget_mb`` in all; the newest one always stays. Returns the run ids deleted."""
+    found = []
+    for path in trace_dir.glob("run-*.csv"):
+        match = _RUN_TRACE.fullmatch(path.name)
+        if match is not None:
+            found.append((int(match.group(1)), path))
+    found.sort(reverse=True)  # newest run first
+    budget = budget_mb * 1024.0 * 1024.0
+    used = 0.0
+    deleted = []
+    for k, (run_id, path) in enumerate(found):
+        try:
+            size = path.stat().st_size
+        except FileNotFoundError:
+            continue
+        used += size
+        if k == 0 or (k < keep_runs and used <= budget):
+            continue
+        path.unlink(missing_ok=True)
+        deleted.append(run_id)
+    return deleted
+
 
 CSV_CHUNK_ROWS = 200
 """Rows formatted between two hand-overs of the GIL."""

@@ -930,6 +930,16 @@ class Store:
         return [self._run(r) for r in self._query(sql + " ORDER BY id DESC LIMIT ?",
                                                   [*params, limit])]
 
+    def forget_traces(self, run_ids: Iterable[int]) -> int:
+        """The trace files of these runs were deleted: their ``trace_path`` becomes None (the
+        runs themselves stay); returns how many runs changed."""
+        ids = [int(r) for r in run_ids]
+        if not ids:
+            return 0
+        with self.transaction():
+            return sum(self._execute("UPDATE runs SET trace_path = NULL WHERE id = ? AND "
+                                     "trace_path IS NOT NULL", (r,)).rowcount for r in ids)
+
     def mark_interrupted_runs(self) -> int:
         """At start-up: every run still ``running`` becomes ``interrupted``; returns how many."""
         with self.transaction():
