@@ -26,7 +26,7 @@ from server.bus.codecs import (
     Injection,
 )
 from server.drives import cia402
-from server.drives.model import MAX_CHUNK, AxisModel, Trace
+from server.drives.model import BULK_MIN_CHUNKS, MAX_CHUNK, AxisModel, Trace
 from server.drives.monitor import REACTIONS, Monitor, Reaction
 from server.drives.params import SAMPLE_PERIOD, DriveParams
 
@@ -361,7 +361,7 @@ class Drive:
         model = self.model
         done = 0
         n = refs.shape[0]
-        if n >= 2 * MAX_CHUNK:  # a virtual-time frame: its quiet chunks at once
+        if n >= BULK_MIN_CHUNKS * MAX_CHUNK:  # a virtual-time frame: its quiet chunks at once
             done, fe_max = model.try_fast_chunks(refs)
             if done:
                 self._measured = model.position

@@ -54,6 +54,10 @@ BULK_CHUNKS = 30
 """Most 8-sample chunks in one product of :meth:`AxisModel.try_fast_chunks` (a 240-sample
 virtual-time frame)."""
 
+BULK_MIN_CHUNKS = 4
+"""Fewest chunks worth :meth:`AxisModel.try_fast_chunks`: its product costs about 47 us from
+2 to 4 chunks, :meth:`AxisModel.try_fast` 15 us a chunk (break-even at 3)."""
+
 _BAND = 0
 _SLIDING = 1
 _PLUS = 1
