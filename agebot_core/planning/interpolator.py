@@ -198,6 +198,16 @@ class _CpBlock:
     fixed_segment: int | None = None
     """The segment of a block of one piece (no blend): no per-cycle look-up."""
 
+    def segment_at(self, s: float) -> int:
+        """Program segment at block parameter ``s`` [m]."""
+        fixed = self.fixed_segment
+        return fixed if fixed is not None else self.path.segment_at(s)[0]
+
+    def segments_at(self, s: np.ndarray) -> np.ndarray | int:
+        """:meth:`segment_at` of many parameters (one int for a block of one piece)."""
+        fixed = self.fixed_segment
+        return fixed if fixed is not None else self.path.segments_at(s)
+
 
 @dataclass(eq=False)
 class _DwellBlock:
@@ -983,8 +993,7 @@ class Interpolator:
         for s_mark, ev_seg, ev in blk.events:
             if s_before < s_mark <= s:
                 self._events.append(FiredEvent(ev_seg, ev, self.time))
-        fixed = blk.fixed_segment
-        return fixed if fixed is not None else blk.path.segment_at(s)[0]
+        return blk.segment_at(s)
 
     @staticmethod
     def _next_mark(blk: _CpBlock, s: float) -> float:
@@ -1027,13 +1036,12 @@ class Interpolator:
             cruise = gen.cruise(rows - j, self._next_mark(blk, gen.s)) if gen.a == 0.0 else None
             if cruise is not None and cruise.size:  # cycles at a constant feed, no event: at once
                 k = cruise.size
-                for _ in range(k):
+                for _ in range(k):  # one addition a cycle, as step's: the same clock
                     self.time += self.dt
                 path_s.extend(cruise.tolist())
                 path_v.extend([gen.v] * k)
                 path_a.extend([0.0] * k)
-                seg[j:j + k] = (blk.fixed_segment if blk.fixed_segment is not None
-                                else blk.path.segments_at(cruise))
+                seg[j:j + k] = blk.segments_at(cruise)
                 j += k
                 continue
             self.time += self.dt

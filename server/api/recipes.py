@@ -9,6 +9,7 @@ Step mode runs one recipe step per ``recipes/step``.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import logging
 import multiprocessing
@@ -61,14 +62,18 @@ def _plan_key(program: MotionProgram, start: np.ndarray, params: RobotParams) ->
     return hashlib.sha256(blob).digest()
 
 
+def _pickled(blocks: list[Any]) -> list[bytes]:
+    """Each block pickled on its own (see :func:`unpickle_blocks`)."""
+    return [pickle.dumps(b, protocol=pickle.HIGHEST_PROTOCOL) for b in blocks]
+
+
 def _plan_and_keep(program: MotionProgram, start: np.ndarray, params: RobotParams
                    ) -> tuple[list[Any], np.ndarray]:
     """``compile_program``, keeping the plan in :data:`_KEPT_PLAN` (before it is run)."""
     key = _plan_key(program, start, params)  # first: planning caches things on the program
     blocks, end = compile_program(program, start, params)
     _KEPT_PLAN.clear()
-    _KEPT_PLAN[key] = (
-        [pickle.dumps(b, protocol=pickle.HIGHEST_PROTOCOL) for b in blocks], end.copy())
+    _KEPT_PLAN[key] = (_pickled(blocks), end.copy())
     return blocks, end
 
 
@@ -76,10 +81,7 @@ def check_in_worker(text: str, source: str, params: RobotParams, cell: Cell,
                     points: dict[str, Any], start: Any) -> dict[str, Any]:
     """Load and check a recipe (runs in the check worker process); its plan is kept."""
     loaded = load_recipe_located(text, source)
-
-    def sampler(compiled: CompiledRecipe, dt: float) -> Any:
-        return sample_program(compiled, dt, plan=_plan_and_keep)
-
+    sampler = functools.partial(sample_program, plan=_plan_and_keep)
     return dict(check_recipe(loaded, params, cell, points, start, sampler=sampler).as_dict())
 
 
@@ -94,7 +96,7 @@ def plan_in_worker(program: MotionProgram, start: np.ndarray, params: RobotParam
     if kept is not None:
         return kept
     blocks, end = compile_program(program, start, params)
-    return [pickle.dumps(b, protocol=pickle.HIGHEST_PROTOCOL) for b in blocks], end
+    return _pickled(blocks), end
 
 
 def unpickle_blocks(chunks: list[bytes]) -> list[Any]:

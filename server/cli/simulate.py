@@ -25,7 +25,6 @@ import argparse
 import contextlib
 import csv
 import io
-import itertools
 import json
 import subprocess
 import sys
@@ -143,7 +142,6 @@ class Progress:
         self.enabled = enabled
         self.last = 0.0
         self.text = ""
-        self.chamber_log: list[tuple[float, str | None]] = []
         self.moving_since: float | None = None
         """Monotonic time of the first state that showed the recipe moving [s]."""
         self.moving_until: float | None = None
@@ -165,8 +163,6 @@ class Progress:
             elif self.moving_since is not None and self.moving_until is None and not moving:
                 self.moving_until = time.monotonic()
                 self.virtual_span = (self._t_since, t)
-            if not self.chamber_log or self.chamber_log[-1][1] != chamber:
-                self.chamber_log.append((t, chamber))
         if not self.enabled or time.monotonic() - self.last < 0.2:
             return
         self.last = time.monotonic()
@@ -184,14 +180,6 @@ class Progress:
         if self.enabled:
             sys.stderr.write("\n")
 
-    def chamber_times(self, t_end: float) -> dict[str, float]:
-        """Time spent with each chamber active, from the state stream [s]."""
-        out: dict[str, float] = {}
-        log = [*self.chamber_log, (t_end, None)]
-        for (t0, name), (t1, _) in itertools.pairwise(log):
-            if name:
-                out[name] = out.get(name, 0.0) + max(0.0, t1 - t0)
-        return out
 
 
 def analyse_trace(csv_text: str, params: RobotParams) -> dict[str, Any]:
@@ -245,23 +233,27 @@ def _store_points(data_dir: Path, points: dict[str, dict[str, Any]]) -> None:
         store.close()
 
 
-def simulate(args: argparse.Namespace, checking: Future[CheckReport]) -> dict[str, Any]:
+def simulate(args: argparse.Namespace, checking: Future[CheckReport], params: RobotParams,
+             points: dict[str, dict[str, Any]], start: list[float] | None) -> dict[str, Any]:
     """Run the recipe through the stack once ``checking`` (its pre-flight check, which runs
     meanwhile: the cell starts and checks the upload in its own process) has passed; returns
     the run report.
 
+    Args:
+        args: the command line.
+        checking: the pre-flight check, running.
+        params: robot parameters of ``--config``.
+        points: taught points of ``--points`` and ``--data-dir``.
+        start: start joints of ``--start`` [m, rad]; the parked pose when None.
+
     Raises:
         Refused: the check refuses the recipe (the cell was started, nothing moved).
     """
-    from server.bus.config import load_robot_config
-
-    params, _ = load_robot_config(args.config)
-    start = parse_start(args.start) or list(DEFAULT_START)
+    start = start or list(DEFAULT_START)
     text = Path(args.recipe).read_text(encoding="utf-8")
     endpoint = f"tcp/127.0.0.1:{args.port or free_port()}"
     progress = Progress(not args.no_progress)
     with _scratch_dir() as data_dir:
-        points = load_points(args.points, args.data_dir)
         if points:
             _store_points(data_dir, points)
         with Cell(args, endpoint, start, data_dir):
@@ -301,10 +293,9 @@ def simulate(args: argparse.Namespace, checking: Future[CheckReport]) -> dict[st
         Path(args.trace).write_text(csv_text, encoding="utf-8")
     span = (progress.virtual_span[1] - progress.virtual_span[0] if progress.virtual_span
             else sim_time)
-    # the controller counts each chamber's cycles; the state stream (20 Hz of wall time, so
-    # a second of virtual time apart at 20x) only when the reply has no count
-    chambers = (dict(result.get("chambers") or {}) or progress.chamber_times(sim_time)
-                or dict(check.chambers))
+    # the controller counts each chamber's cycles (the 20 Hz state stream is a second of
+    # virtual time apart at 20x)
+    chambers = dict(result.get("chambers") or {})
     return {
         "recipe": check.recipe,
         "outcome": result.get("outcome", "completed"),
@@ -358,9 +349,9 @@ def main(argv: list[str]) -> int:
         if not Path(args.recipe).is_file():
             raise UsageError(f"agebot simulate: {args.recipe}: no such file")
         # what is wrong with the command line or the recipe's YAML: before any process
-        load_configs(args.config, args.cell)
-        load_points(args.points, args.data_dir)
-        parse_start(args.start)
+        params, _ = load_configs(args.config, args.cell)
+        points = load_points(args.points, args.data_dir)
+        start = parse_start(args.start)
         load_recipe_file(args.recipe)
     except UsageError as exc:
         print(str(exc), file=sys.stderr)
@@ -373,7 +364,7 @@ def main(argv: list[str]) -> int:
     with ThreadPoolExecutor(1, thread_name_prefix="agebot-check") as pool:
         checking = pool.submit(run_check, args)
         try:
-            report = simulate(args, checking)
+            report = simulate(args, checking, params, points, start)
         except Refused as refused:
             print(refused.report.text())
             print("agebot simulate: the check refuses the recipe; nothing was run")

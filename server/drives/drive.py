@@ -360,13 +360,15 @@ class Drive:
         """The leading quiet chunks of ``refs`` in closed form; returns how many samples."""
         model = self.model
         done = 0
-        n = refs.shape[0]
-        if n >= BULK_MIN_CHUNKS * MAX_CHUNK:  # a virtual-time frame: its quiet chunks at once
+        end = refs.shape[0]  # where chunk-by-chunk tests stop
+        if end >= BULK_MIN_CHUNKS * MAX_CHUNK:  # a virtual-time frame: its quiet chunks at once
             done, fe_max = model.try_fast_chunks(refs)
             if done:
                 self._measured = model.position
                 self._fe_max = max(self._fe_max, fe_max)
-        while done < n:
+            if done < end - end % MAX_CHUNK:  # it stopped at a busy chunk: not tested again
+                end = done
+        while done < end:
             chunk = refs[done:done + MAX_CHUNK]
             quiet = model.try_fast(chunk)
             if quiet is None:
