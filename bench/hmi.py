@@ -10,11 +10,14 @@ Debian's headless chromium opens the HMI through Playwright. While the operator 
   shows the belt axis moving (median of several presses), target <= 100.
 
 Extra fields: the browser-side latency (press to the first moved carriage pose received by the
-browser), the stop latency (release to standstill in the state), and the state rate.
+browser), the stop latency (release to the first state whose commanded d1 no longer moves: the
+release's way through browser, HMI and API plus the jerk-limited stop ramp), the settle latency
+(release to a measured speed under 1e-3 mm/s, the browser tests' standstill), and the state rate.
 """
 
 from __future__ import annotations
 
+import itertools
 import statistics
 import tempfile
 import threading
@@ -60,8 +63,8 @@ class _Recorder:
 
     def __init__(self) -> None:
         self.lock = threading.Lock()
-        self.states: list[tuple[float, float, float]] = []
-        """(rx time, d1 [mm], d1 velocity [mm/s])."""
+        self.states: list[tuple[float, float, float, float, float]] = []
+        """(rx time, d1 [mm], d1 velocity [mm/s], commanded d1 [mm], controller time [s])."""
         self.frames: list[tuple[float, float]] = []
         """(rx time, carriage z [m])."""
 
@@ -69,7 +72,8 @@ class _Recorder:
         now = time.monotonic()
         with self.lock:
             self.states.append((now, float(state["joints"][0]),
-                                float(state["joint_velocities"][0])))
+                                float(state["joint_velocities"][0]),
+                                float(state["joints_cmd"][0]), float(state["t"])))
 
     def on_frame(self, payload: bytes | str) -> None:
         now = time.monotonic()
@@ -84,9 +88,21 @@ class _Recorder:
                 self.frames.append((now, z))
 
     def first_state_after(self, t0: float, moving: bool) -> float | None:
+        """First state from ``t0`` on whose measured d1 speed is over (``moving``) or under
+        1e-3 mm/s."""
         with self.lock:
-            for t, _, v in self.states:
-                if t >= t0 and ((abs(v) > 1e-3) if moving else (abs(v) <= 1e-6)):
+            for t, _, v, *_ in self.states:
+                if t >= t0 and (abs(v) > 1e-3) == moving:
+                    return t
+        return None
+
+    def first_command_stop_after(self, t0: float) -> float | None:
+        """First state from ``t0`` on whose commanded d1 equals the one of an earlier cycle
+        (the state is also published on events: equal controller times are skipped)."""
+        with self.lock:
+            for (_, _, _, before, t_before), (t, _, _, cmd, t_ctl) in itertools.pairwise(
+                    self.states):
+                if t >= t0 and t_ctl > t_before and cmd == before:
                     return t
         return None
 
@@ -188,9 +204,10 @@ def measure(url: str, robot: Any) -> dict[str, Any]:
 
 
 def _press(page: Any, robot: Any, rec: _Recorder, hold: float
-           ) -> tuple[float, float, float, float] | None:
+           ) -> tuple[float, float, float, float, float] | None:
     """One press of ``d1 +/-`` for ``hold`` s: monotonic times of the press, the first motion,
-    the release and the standstill; None if the cell did not move (it was not ready)."""
+    the release, the commanded stop and the measured standstill; None if the cell did not move
+    (it was not ready)."""
     if robot.state()["state"] != "standby":
         _enable(page, robot)
     d1 = robot.state()["joints"][0]
@@ -207,14 +224,17 @@ def _press(page: Any, robot: Any, rec: _Recorder, hold: float
     page.wait_for_timeout(max(0.0, hold - (time.monotonic() - t0)) * 1e3)
     t_up = time.monotonic()
     page.mouse.up()
-    stopped = _wait(lambda: rec.first_state_after(t_up, moving=False), 10.0, "stop", page)
-    return t0, moved, t_up, stopped
+    stopped = _wait(lambda: rec.first_command_stop_after(t_up), 10.0, "stop", page)
+    settled = _wait(lambda: rec.first_state_after(t_up, moving=False), 10.0, "standstill",
+                    page)
+    return t0, moved, t_up, stopped, settled
 
 
 def _presses(page: Any, robot: Any, rec: _Recorder) -> dict[str, Any]:
     latencies: list[float] = []
     browser_latencies: list[float] = []
     stops: list[float] = []
+    settles: list[float] = []
     rate = state_rate = float("nan")
     retries = 0
     k = 0
@@ -227,18 +247,19 @@ def _presses(page: Any, robot: Any, rec: _Recorder) -> dict[str, Any]:
             if retries > 5:
                 raise TimeoutError("hmi bench: the cell does not jog (5 attempts)")
             continue
-        t0, moved, t_up, stopped = timing
+        t0, moved, t_up, stopped, settled = timing
         if k == 0:
             # update rate over the steady part of the hold (after the start-up ramp)
             lo, hi = t0 + 0.8, t_up
             with rec.lock:
                 n = sum(1 for t, _ in rec.frames if lo <= t < hi)
-                ns = sum(1 for t, _, _ in rec.states if lo <= t < hi)
+                ns = sum(1 for t, *_ in rec.states if lo <= t < hi)
             rate = n / (hi - lo)
             state_rate = ns / (hi - lo)
         else:
             latencies.append((moved - t0) * 1e3)
             stops.append((stopped - t_up) * 1e3)
+            settles.append((settled - t_up) * 1e3)
             seen = rec.first_frame_move_after(t0)
             if seen is not None:
                 browser_latencies.append((seen - t0) * 1e3)
@@ -249,7 +270,8 @@ def _presses(page: Any, robot: Any, rec: _Recorder) -> dict[str, Any]:
         "latency_max_ms": max(latencies),
         "browser_latency_ms": statistics.median(browser_latencies) if browser_latencies
         else float("nan"),
-        "stop_ms": statistics.median(stops), "stop_max_ms": max(stops), "retries": retries,
+        "stop_ms": statistics.median(stops), "stop_max_ms": max(stops),
+        "settle_ms": statistics.median(settles), "retries": retries,
     }
 
 
@@ -273,6 +295,7 @@ def run() -> list[dict[str, Any]]:
         "jog_latency_browser_ms": round(m["browser_latency_ms"], 1),
         "stop_latency_ms": round(m["stop_ms"], 1),
         "stop_latency_max_ms": round(m["stop_max_ms"], 1),
+        "settle_latency_ms": round(m["settle_ms"], 1),
         "state_rate_hz": round(m["state_rate"], 1), "presses": PRESSES,
         "cell_not_ready_retries": m["retries"],
         "target": ">= 30 updates/s, jog latency <= 100 ms",
