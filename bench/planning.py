@@ -19,6 +19,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import logging
 import math
@@ -91,8 +92,9 @@ def reference_programs() -> dict[str, tuple[np.ndarray, list]]:
             "recipe": (inverse_kinematics(recipe_start), recipe)}
 
 
-def _cp_tables(start: np.ndarray, program: list) -> list[tuple[_CpBlock, PathTable]]:
-    blocks, _ = compile_program(MotionProgram.of(program), start, P)
+def _cp_tables(start: np.ndarray, program: list, p: RobotParams = P
+               ) -> list[tuple[_CpBlock, PathTable]]:
+    blocks, _ = compile_program(MotionProgram.of(program), start, p)
     return [(b, b.table) for b in blocks if isinstance(b, _CpBlock)]
 
 
@@ -154,11 +156,16 @@ def _violations(pos: np.ndarray, p: RobotParams = P) -> int:
 
 def _run_program(start: np.ndarray, program: list, actions: dict[int, Callable] | None = None,
                  timing: list[float] | None = None) -> tuple[np.ndarray, float]:
-    """Step a program; returns the 2 kHz positions and the largest path error [m]."""
+    """Step a program; returns the 2 kHz positions and the largest path error [m].
+
+    The timed cycles run back to back, as the controller runs those of a frame; the path
+    error of the CP samples is checked after the run (forward kinematics and the exact
+    geometry between the timed cycles had put the bench's own work into their caches).
+    """
     ip = Interpolator(P, DT, start)
     ip.load(program)
     pos = [ip.q.copy()]
-    err = 0.0
+    on_path: dict[int, tuple[_CpBlock, list[float], list[int]]] = {}
     k = 0
     while ip.busy:
         if actions and k in actions:
@@ -170,10 +177,17 @@ def _run_program(start: np.ndarray, program: list, actions: dict[int, Callable] 
         pos.append(sp.position)
         blk = ip._active
         if isinstance(blk, _CpBlock) and blk.gen is not None:
-            _, tcp = blk.path.evaluate(np.array([blk.gen.s]))
-            err = max(err, float(np.linalg.norm(forward_kinematics(sp.position)[:3] - tcp[0])))
+            _, s_list, rows = on_path.setdefault(id(blk), (blk, [], []))
+            s_list.append(blk.gen.s)
+            rows.append(len(pos) - 1)
         k += 1
-    return np.array(pos), err
+    positions = np.array(pos)
+    err = 0.0
+    for blk, s_list, rows in on_path.values():
+        _, tcp = blk.path.evaluate(np.array(s_list))
+        x = forward_kinematics(positions[rows])
+        err = max(err, float(np.max(np.linalg.norm(x[:, :3] - tcp, axis=1))))
+    return positions, err
 
 
 def _ptp_bench() -> dict:
@@ -232,6 +246,37 @@ def _ptp_bench() -> dict:
             "ratio_lists": round(v / lv, 3)}
 
 
+def _durations(refs: dict[str, tuple[np.ndarray, list]], p: RobotParams = P
+               ) -> dict[str, tuple[float, float]]:
+    """Per reference program: (our feed's duration, TOPP-RA's) [s] under the limits of ``p``."""
+    per = {}
+    for name, (start, program) in refs.items():
+        ours = topp = 0.0
+        for block, table in _cp_tables(start, program, p):
+            ours += float(simulate(table, DT)[-1, 0])
+            topp += _toppra_duration(block, p)
+        per[name] = (ours, topp)
+    return per
+
+
+def jerk_scaling(factors: list[float]) -> list[dict]:
+    """``cp_duration`` with every axis jerk limit and the TCP jerk limit times each factor
+    (docs/planning.md: how much of the gap to TOPP-RA the jerk limits cost); not part of
+    ``make bench``: ``python -m bench.planning --jerk-scaling 1 3 10``."""
+    rows = []
+    refs = reference_programs()
+    for k in factors:
+        axes = tuple(dataclasses.replace(ax, max_jerk=ax.max_jerk * k) for ax in P.axes)
+        p = dataclasses.replace(P, axes=axes, tcp_max_jerk=P.tcp_max_jerk * k)
+        per = _durations(refs, p)
+        ours, topp = sum(a for a, _ in per.values()), sum(b for _, b in per.values())
+        rows.append({"name": "cp_duration_jerk_scaled", "jerk_factor": k,
+                     "value": round(ours, 4), "unit": "s", "peer_value": round(topp, 4),
+                     "ratio": round(ours / topp, 4),
+                     **{f"{n}_ratio": round(a / b, 3) for n, (a, b) in per.items()}})
+    return rows
+
+
 def _reachable(x: np.ndarray) -> bool:
     try:
         inverse_kinematics(x)
@@ -244,16 +289,9 @@ def run() -> list[dict]:
     """All planning benchmarks (DESIGN.md section 7)."""
     rows = [_ptp_bench()]
     refs = reference_programs()
-    ours_total = topp_total = 0.0
-    per: dict[str, tuple[float, float]] = {}
-    for name, (start, program) in refs.items():
-        ours = topp = 0.0
-        for block, table in _cp_tables(start, program):
-            ours += float(simulate(table, DT)[-1, 0])
-            topp += _toppra_duration(block)
-        per[name] = (ours, topp)
-        ours_total += ours
-        topp_total += topp
+    per = _durations(refs)
+    ours_total = sum(a for a, _ in per.values())
+    topp_total = sum(b for _, b in per.values())
     row = {"name": "cp_duration", "value": round(ours_total, 4), "unit": "s",
            "peer": "toppra (no jerk limit)", "peer_value": round(topp_total, 4),
            "ratio": round(ours_total / topp_total, 4), "target": "ratio <= 1.15"}
@@ -315,6 +353,11 @@ def run() -> list[dict]:
 
 if __name__ == "__main__":  # pragma: no cover
     import json
+    import sys
 
-    for r in run():
-        print(json.dumps(r))
+    if sys.argv[1:2] == ["--jerk-scaling"]:
+        for r in jerk_scaling([float(a) for a in sys.argv[2:]] or [1.0, 3.0, 10.0]):
+            print(json.dumps(r))
+    else:
+        for r in run():
+            print(json.dumps(r))
