@@ -26,16 +26,19 @@ class Cell:
 
     def __init__(self, data_dir: Path, *, headless: bool = True, virtual_time: bool = False,
                  robot_id: str = "test", extra: list[str] | None = None,
-                 http_port: int | None = None, credentials: dict[str, str] | None = None
-                 ) -> None:
-        self.port = free_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+                 http_port: int | None = None, credentials: dict[str, str] | None = None,
+                 connect: str | None = None) -> None:
+        """``connect``: the endpoint of an external router (``serve --connect``: no embedded
+        router); by default serve embeds one on a free port."""
+        self.port = free_port() if connect is None else int(connect.rsplit(":", 1)[1])
+        self.endpoint = connect or f"tcp/127.0.0.1:{self.port}"
         self.robot_id = robot_id
         self.virtual_time = virtual_time
         self.data_dir = data_dir
         self.credentials = credentials or {}
         self.http_port = http_port or free_port()
-        argv = [sys.executable, "-m", "server.cli", "serve", "--listen", self.endpoint,
+        argv = [sys.executable, "-m", "server.cli", "serve",
+                "--connect" if connect else "--listen", self.endpoint,
                 "--robot-id", robot_id, "--data-dir", str(data_dir),
                 "--http-port", str(self.http_port)]
         if headless:

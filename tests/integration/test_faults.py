@@ -10,16 +10,20 @@ import io
 import os
 import signal
 import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
-from cellproc import Cell, operating, running_cell, wait_for
+from cellproc import ROOT, Cell, operating, running_cell, wait_for
 
+from agebot_core.params import AXIS_NAMES
 from agebot_core.params import DEFAULT_PARAMS as P
 from agebot_core.units import joints_to_display
-from server.client import Agebot
+from server.bus.zenoh_session import free_tcp_endpoint
+from server.client import Agebot, AgebotApiError
 
 FAR = [1600.0, 10.0, 80.0, 5.0, 63.6387, 63.6387, 63.6387]
 NEAR = [700.0, -5.0, 70.0, 20.0, 63.6387, 63.6387, 63.6387]
@@ -253,3 +257,75 @@ def test_a_move_asked_during_a_stall_at_rest_is_no_overload(cell: Cell, robot: A
     state = robot.state()
     assert not state["alarms"], state["alarms"]
     assert robot.state()["joints"][0] == pytest.approx(target[0], abs=0.05)  # measured, mm
+
+
+def _router(endpoint: str) -> subprocess.Popen[bytes]:
+    """A Zenoh router alone in its own process on ``endpoint``, up when this returns."""
+    code = ("import time; from server.bus.zenoh_session import open_session; "
+            f"s = open_session('router', listen=[{endpoint!r}]); print('up', flush=True); "
+            "time.sleep(3600)")
+    proc = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, stdout=subprocess.PIPE)
+    assert proc.stdout is not None and proc.stdout.readline().strip() == b"up"
+    return proc
+
+
+def test_a_restart_of_the_external_router_stops_the_cell_and_reset_recovers(
+        tmp_path: Path) -> None:
+    """``serve --connect`` to a router of the line, which is killed (-9) mid-move and is back
+    300 ms later.
+
+    Controller and drives lose each other with it: the controller raises ``drive_lost`` for
+    every axis (their tokens vanish), each drive quick-stops with ``controller lost``. Every
+    Zenoh client connects again by itself (within Zenoh's first retry, 1 s), the drives well
+    within their 3 s orphan timeout, so they stay up in their fault: the robot stands, the
+    cell waits in ``error_stop``, and ``reset`` and ``enable`` bring it back without
+    ``drives/restart``.
+    """
+    endpoint = free_tcp_endpoint()
+    router = _router(endpoint)
+    cell = Cell(tmp_path, connect=endpoint)
+    try:
+        cell.wait_ready(60.0).close()
+        pids = [cell.drive_pid(a) for a in AXIS_NAMES]
+        robot = cell.operator("pytest-router")
+        _start_move(robot)
+        t_before = robot.state()["t"]
+        router.kill()
+        router.wait()
+        time.sleep(0.3)
+        router = _router(endpoint)
+        back = time.monotonic()
+
+        def answered() -> dict | None:
+            try:
+                return robot.state()
+            except AgebotApiError:
+                return None
+
+        assert wait_for(lambda: answered() is not None, 5.0), "the client did not reconnect"
+        assert time.monotonic() - back < 3.0
+        assert wait_for(lambda: all(d["alive"] and d["state"] == "Fault"
+                                    for d in robot.state()["drives"]), 5.0), \
+            robot.state()["drives"]
+        state = robot.state()
+        assert state["state"] == "error_stop", state
+        lost = {a["axis"] for a in state["alarms"] if a["code"] == "drive_lost"}
+        assert lost == set(AXIS_NAMES), state["alarms"]
+        first = min(a["t"] for a in state["alarms"] if a["code"] == "drive_lost")
+        assert first - t_before < 0.1 + 0.05, (t_before, state["alarms"])  # token gone at once
+        assert all("controller lost" in (d["fault"] or "") for d in state["drives"]), \
+            state["drives"]
+        # the robot stands and stays where it stopped
+        assert all(abs(d["velocity"]) < 1e-3 for d in state["drives"]), state["drives"]
+        stood = [d["position"] for d in state["drives"]]
+        time.sleep(1.0)
+        assert [d["position"] for d in robot.state()["drives"]] == pytest.approx(stood, abs=1e-9)
+        # nothing restarted: the same drive processes; the lease was lost with the link
+        assert [cell.drive_pid(a) for a in AXIS_NAMES] == pids
+        robot.acquire("pytest-router")
+        _reset_to_standby(robot)
+        robot.close()
+    finally:
+        cell.stop()
+        router.kill()
+        router.wait()
