@@ -1340,9 +1340,9 @@ class FeedrateGenerator:
         def state(j: float) -> tuple[float, float, float]:
             return s + v * dt + a * dt2 + j * dt3, v + a * dt + j * dt2, a + j * dt
 
-        # bisection of [j_lo, j_hi] for the largest safe jerk; j_lo itself (braking at the
-        # acceleration limit, the common case on a brake along B) is only tested when no
-        # jerk above it was safe
+        # bisection of [j_lo, j_hi] for the largest safe jerk; j_lo (braking at the
+        # acceleration limit, the common case on a brake along B) is taken when no jerk above
+        # it was safe, and only tested when braking there would end below zero speed
         lo, hi = j_lo, j_hi
         for _ in range(SAFE_JERK_HALVINGS if hi - lo > 1e-6 * jerk else 0):
             mid = 0.5 * (lo + hi)
@@ -1350,12 +1350,11 @@ class FeedrateGenerator:
                 lo = mid
             else:
                 hi = mid
-        if lo == j_lo and not self._safe(*state(j_lo)):
-            # (with a little less than the jerk limit: the next cycles' may be lower)
-            jg = 0.97 * jerk
-            lo = j_lo
+        # (with a little less than the jerk limit: the next cycles' may be lower)
+        jg = 0.97 * jerk
+        if lo == j_lo:
             s1, v1, a1 = state(lo)
-            if a1 < 0.0 and v1 - 0.5 * a1 * a1 / jg < 0.0:
+            if a1 < 0.0 and v1 - 0.5 * a1 * a1 / jg < 0.0 and not self._safe(s1, v1, a1):
                 lo, hi = j_lo, jerk
                 for _ in range(12):
                     mid = 0.5 * (lo + hi)
