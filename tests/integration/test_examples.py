@@ -31,7 +31,11 @@ def test_query_state(cell: Cell) -> None:
 def test_jog_axis(cell: Cell) -> None:
     out = run_example(cell, "jog_axis.py")
     moved = float(out.split("d1 moved ")[1].split(" mm")[0])
+    back = float(out.split("d1 moved back ")[1].split(" mm")[0])
     assert moved > 50.0
+    assert back < -50.0
+    # it ends near its start (the two holds last as long; their timing differs by some ms)
+    assert abs(moved + back) < 0.2 * moved
 
 
 def test_teach_points(cell: Cell) -> None:
