@@ -47,11 +47,8 @@ def test_teach_points(cell: Cell) -> None:
 
 def test_run_recipe(cell: Cell) -> None:
     short = ROOT / "tests" / "browser" / "recipes" / "hmi-short.yaml"  # ~10 s, not 2 min
-    # the check plans from where the robot stands: start where the recipe's author meant to
-    # (its home), not where the previous example left the robot (a wall is in the way there)
-    with cell.operator("pytest-examples") as robot:
-        robot.move_ptp([600.0, 0.0, 60.0, 30.0, 63.639, 63.639, 63.639], speed=0.5, wait=True)
-        robot.release()
+    # from where the examples before left the robot, as a user running them in README order
+    # (the check plans from there)
     out = run_example(cell, "run_recipe.py", "--recipe", str(short), timeout=300.0)
     assert "check passed" in out
     assert any(line.strip().startswith("step ") and line.endswith(" %")
