@@ -20,24 +20,31 @@ from server.store import Store
 ROOT = Path(__file__).resolve().parents[1]
 
 # The child writes points and recipes in a loop and prints each one after its method returned,
-# i.e. after the commit. Recipes are large so that a kill often lands inside a write.
+# i.e. after the commit. Recipes are large so that a kill often lands inside a write. Each
+# acknowledgement is one write of a whole line (under PYTHONUNBUFFERED a print of several
+# parts writes them one by one, and a kill between them left a line "recipe r1" in a
+# fresh-clone run).
 CHILD = r"""
 import sys
 from server.store import Store
 
 store = Store(sys.argv[1])
 run = store.start_run("crash", "0" * 64)
-print("run", run, flush=True)
+def ack(*parts):
+    sys.stdout.write(" ".join(str(p) for p in parts) + "\n")
+    sys.stdout.flush()
+
+ack("run", run)
 i = 0
 while True:
     values = [i, i * 0.5, -i * 0.25, 1.0, 2.0, 3.0, float(i % 7)]
     store.save_point(f"p{i}", "ACS", values, who="child")
-    print("point", f"p{i}", flush=True)
+    ack("point", f"p{i}")
     if i % 3 == 0:
         name = f"r{i % 4}"
         text = f"# recipe {i}\n" + f"step_{i}: {{z: {i}.0}}\n" * 4000
         v = store.upload_recipe(name, text, who="child")
-        print("recipe", name, v.version, v.sha256, flush=True)
+        ack("recipe", name, v.version, v.sha256)
     store.audit("teach", who="child", detail={"i": i})
     i += 1
 """
@@ -58,6 +65,8 @@ def run_and_kill(data_dir: Path, acks_before_kill: int, extra_delay_s: float) ->
     def pump() -> None:
         assert proc.stdout is not None
         for line in proc.stdout:
+            if not line.endswith("\n"):  # cut by the kill: not an acknowledgement
+                break
             lines.append(line.strip())
             if len(lines) >= acks_before_kill:
                 enough.set()
