@@ -23,7 +23,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import msgspec
 import zstandard
@@ -58,22 +58,33 @@ def _carriage_z(frame: bytes) -> float | None:
     return z
 
 
+class _StateRx(NamedTuple):
+    """One state publication as the bench received it."""
+
+    t: float
+    """Receive time (monotonic) [s]."""
+    velocity: float
+    """Measured d1 speed [mm/s]."""
+    command: float
+    """Commanded d1 [mm]."""
+    t_ctl: float
+    """Controller time [s]."""
+
+
 class _Recorder:
     """Times (monotonic) of state publications and of carriage updates in the browser."""
 
     def __init__(self) -> None:
         self.lock = threading.Lock()
-        self.states: list[tuple[float, float, float, float, float]] = []
-        """(rx time, d1 [mm], d1 velocity [mm/s], commanded d1 [mm], controller time [s])."""
+        self.states: list[_StateRx] = []
         self.frames: list[tuple[float, float]] = []
         """(rx time, carriage z [m])."""
 
     def on_state(self, state: dict[str, Any]) -> None:
         now = time.monotonic()
         with self.lock:
-            self.states.append((now, float(state["joints"][0]),
-                                float(state["joint_velocities"][0]),
-                                float(state["joints_cmd"][0]), float(state["t"])))
+            self.states.append(_StateRx(now, float(state["joint_velocities"][0]),
+                                        float(state["joints_cmd"][0]), float(state["t"])))
 
     def on_frame(self, payload: bytes | str) -> None:
         now = time.monotonic()
@@ -91,19 +102,18 @@ class _Recorder:
         """First state from ``t0`` on whose measured d1 speed is over (``moving``) or under
         1e-3 mm/s."""
         with self.lock:
-            for t, _, v, *_ in self.states:
-                if t >= t0 and (abs(v) > 1e-3) == moving:
-                    return t
+            for st in self.states:
+                if st.t >= t0 and (abs(st.velocity) > 1e-3) == moving:
+                    return st.t
         return None
 
     def first_command_stop_after(self, t0: float) -> float | None:
         """First state from ``t0`` on whose commanded d1 equals the one of an earlier cycle
         (the state is also published on events: equal controller times are skipped)."""
         with self.lock:
-            for (_, _, _, before, t_before), (t, _, _, cmd, t_ctl) in itertools.pairwise(
-                    self.states):
-                if t >= t0 and t_ctl > t_before and cmd == before:
-                    return t
+            for before, st in itertools.pairwise(self.states):
+                if st.t >= t0 and st.t_ctl > before.t_ctl and st.command == before.command:
+                    return st.t
         return None
 
     def first_frame_move_after(self, t0: float) -> float | None:
@@ -253,7 +263,7 @@ def _presses(page: Any, robot: Any, rec: _Recorder) -> dict[str, Any]:
             lo, hi = t0 + 0.8, t_up
             with rec.lock:
                 n = sum(1 for t, _ in rec.frames if lo <= t < hi)
-                ns = sum(1 for t, *_ in rec.states if lo <= t < hi)
+                ns = sum(1 for st in rec.states if lo <= st.t < hi)
             rate = n / (hi - lo)
             state_rate = ns / (hi - lo)
         else:

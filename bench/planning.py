@@ -165,7 +165,7 @@ def _run_program(start: np.ndarray, program: list, actions: dict[int, Callable] 
     ip = Interpolator(P, DT, start)
     ip.load(program)
     pos = [ip.q.copy()]
-    on_path: dict[int, tuple[_CpBlock, list[float], list[int]]] = {}
+    on_path: dict[_CpBlock, tuple[list[float], list[int]]] = {}
     k = 0
     while ip.busy:
         if actions and k in actions:
@@ -177,13 +177,13 @@ def _run_program(start: np.ndarray, program: list, actions: dict[int, Callable] 
         pos.append(sp.position)
         blk = ip._active
         if isinstance(blk, _CpBlock) and blk.gen is not None:
-            _, s_list, rows = on_path.setdefault(id(blk), (blk, [], []))
+            s_list, rows = on_path.setdefault(blk, ([], []))
             s_list.append(blk.gen.s)
             rows.append(len(pos) - 1)
         k += 1
     positions = np.array(pos)
     err = 0.0
-    for blk, s_list, rows in on_path.values():
+    for blk, (s_list, rows) in on_path.items():
         _, tcp = blk.path.evaluate(np.array(s_list))
         x = forward_kinematics(positions[rows])
         err = max(err, float(np.max(np.linalg.norm(x[:, :3] - tcp, axis=1))))
@@ -259,6 +259,11 @@ def _durations(refs: dict[str, tuple[np.ndarray, list]], p: RobotParams = P
     return per
 
 
+def _totals(per: dict[str, tuple[float, float]]) -> tuple[float, float]:
+    """Sums of :func:`_durations` over the reference programs: (ours, TOPP-RA's) [s]."""
+    return sum(a for a, _ in per.values()), sum(b for _, b in per.values())
+
+
 def jerk_scaling(factors: list[float]) -> list[dict]:
     """``cp_duration`` with every axis jerk limit and the TCP jerk limit times each factor
     (docs/planning.md: how much of the gap to TOPP-RA the jerk limits cost); not part of
@@ -269,7 +274,7 @@ def jerk_scaling(factors: list[float]) -> list[dict]:
         axes = tuple(dataclasses.replace(ax, max_jerk=ax.max_jerk * k) for ax in P.axes)
         p = dataclasses.replace(P, axes=axes, tcp_max_jerk=P.tcp_max_jerk * k)
         per = _durations(refs, p)
-        ours, topp = sum(a for a, _ in per.values()), sum(b for _, b in per.values())
+        ours, topp = _totals(per)
         rows.append({"name": "cp_duration_jerk_scaled", "jerk_factor": k,
                      "value": round(ours, 4), "unit": "s", "peer_value": round(topp, 4),
                      "ratio": round(ours / topp, 4),
@@ -290,8 +295,7 @@ def run() -> list[dict]:
     rows = [_ptp_bench()]
     refs = reference_programs()
     per = _durations(refs)
-    ours_total = sum(a for a, _ in per.values())
-    topp_total = sum(b for _, b in per.values())
+    ours_total, topp_total = _totals(per)
     row = {"name": "cp_duration", "value": round(ours_total, 4), "unit": "s",
            "peer": "toppra (no jerk limit)", "peer_value": round(topp_total, 4),
            "ratio": round(ours_total / topp_total, 4), "target": "ratio <= 1.15"}

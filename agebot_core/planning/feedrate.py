@@ -1350,9 +1350,9 @@ class FeedrateGenerator:
                 lo = mid
             else:
                 hi = mid
-        # (with a little less than the jerk limit: the next cycles' may be lower)
-        jg = 0.97 * jerk
         if lo == j_lo:
+            # (with a little less than the jerk limit: the next cycles' may be lower)
+            jg = 0.97 * jerk
             s1, v1, a1 = state(lo)
             if a1 < 0.0 and v1 - 0.5 * a1 * a1 / jg < 0.0 and not self._safe(s1, v1, a1):
                 lo, hi = j_lo, jerk

@@ -360,13 +360,13 @@ class SceneView:
                                                        program.get("recipe")))
             self.cells.update_program(float(t or 0.0), program.get("chamber"),
                                       program.get("spray", False))
-        # send the pose now: viser otherwise holds a window up to 1/60 s after the last one,
-        # which drops every other pose of a 50 Hz state stream
-        self.server.flush()
         now = time.monotonic()
         if now - self._last_trail_flush > 0.25:
             self._last_trail_flush = now
             self.paths.flush_trail()
+        # send it now: viser otherwise holds a window up to 1/60 s after the last one, which
+        # drops every other pose of a 50 Hz state stream
+        self.server.flush()
         self.updates += 1
         return True
 
