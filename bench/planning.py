@@ -7,7 +7,9 @@
 - ``cp_duration``: total duration [s] of the reference CP paths at 100 % with our jerk-limited
   feed; peer: TOPP-RA (time-optimal, no jerk limit) on the same joint path with the same
   velocity and acceleration limits (axes, TCP speed and tangential acceleration, TCP normal
-  acceleration).
+  acceleration). Extra: ``jerk_optimum_s``, a near-time-optimal law that also keeps the jerk
+  limits (bench/jerk_optimum.py, at ``JERK_SHARE`` of them), its ratio over TOPP-RA and ours
+  over it: how much of the gap the jerk limits themselves cost.
 - ``cp_path_error``: largest distance [µm] of the 2 kHz TCP samples (forward kinematics of the
   joint setpoints) from the exact geometry at the same path parameter.
 - ``limit_violations``: samples (per axis and kind) above a velocity, acceleration or jerk limit
@@ -25,6 +27,7 @@ import logging
 import math
 import time
 from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 from ruckig import InputParameter, Ruckig, Trajectory
@@ -45,6 +48,7 @@ from agebot_core.planning import (
 from agebot_core.planning.feedrate import PathTable
 from agebot_core.planning.interpolator import _CpBlock, compile_program
 from agebot_core.planning.paths import ORIENTATION_RADIUS
+from bench.jerk_optimum import JERK_SHARE, jerk_optimum
 
 P = DEFAULT_PARAMS
 DT = 0.0005
@@ -246,22 +250,61 @@ def _ptp_bench() -> dict:
             "ratio_lists": round(v / lv, 3)}
 
 
-def _durations(refs: dict[str, tuple[np.ndarray, list]], p: RobotParams = P
-               ) -> dict[str, tuple[float, float]]:
-    """Per reference program: (our feed's duration, TOPP-RA's) [s] under the limits of ``p``."""
+class Durations(NamedTuple):
+    """Durations of one reference program [s], and how well its jerk optimum keeps the jerk."""
+
+    ours: float
+    """Our feed's."""
+    toppra: float
+    """TOPP-RA's (no jerk limit)."""
+    jerk_optimum: float
+    """The jerk-limited near-optimum's (bench/jerk_optimum.py)."""
+    optimum_peak_jerk: float
+    """Largest jerk over its limit of the optimum's 2 kHz resampling [-]."""
+    optimum_over_share: float
+    """Share of its 2 kHz samples more than 1 % over a jerk limit [-]."""
+
+
+def _durations(refs: dict[str, tuple[np.ndarray, list]], p: RobotParams = P,
+               jerk_share: float = JERK_SHARE) -> dict[str, Durations]:
+    """Per reference program: our feed's, TOPP-RA's and the jerk optimum's durations under the
+    limits of ``p`` (the optimum's at ``jerk_share`` of the jerk limits)."""
     per = {}
     for name, (start, program) in refs.items():
-        ours = topp = 0.0
+        ours = topp = best = peak = over = 0.0
         for block, table in _cp_tables(start, program, p):
-            ours += float(simulate(table, DT)[-1, 0])
+            law = simulate(table, DT)
+            ours += float(law[-1, 0])
             topp += _toppra_duration(block, p)
-        per[name] = (ours, topp)
+            t_opt, peak_b, over_b = jerk_optimum(block, table, law, p, jerk_share)
+            best += t_opt
+            peak = max(peak, peak_b)
+            over = max(over, over_b)
+        per[name] = Durations(ours, topp, best, peak, over)
     return per
 
 
-def _totals(per: dict[str, tuple[float, float]]) -> tuple[float, float]:
-    """Sums of :func:`_durations` over the reference programs: (ours, TOPP-RA's) [s]."""
-    return sum(a for a, _ in per.values()), sum(b for _, b in per.values())
+def _totals(per: dict[str, Durations]) -> Durations:
+    """Sums of :func:`_durations` over the reference programs [s] (the worst jerk figures)."""
+    return Durations(*(sum(getattr(d, f) for d in per.values()) for f in Durations._fields[:3]),
+                     max(d.optimum_peak_jerk for d in per.values()),
+                     max(d.optimum_over_share for d in per.values()))
+
+
+def _duration_fields(total: Durations, per: dict[str, Durations],
+                     jerk_share: float = JERK_SHARE) -> dict[str, float]:
+    """The jerk optimum's and the per-program figures of a ``cp_duration`` row."""
+    row = {"jerk_optimum_s": round(total.jerk_optimum, 4), "jerk_optimum_share": jerk_share,
+           "jerk_optimum_ratio": round(total.jerk_optimum / total.toppra, 4),
+           "ratio_to_jerk_optimum": round(total.ours / total.jerk_optimum, 4),
+           "jerk_optimum_peak_jerk": round(total.optimum_peak_jerk, 2),
+           "jerk_optimum_over_share": round(total.optimum_over_share, 4)}
+    for name, d in per.items():
+        row[f"{name}_s"] = round(d.ours, 4)
+        row[f"{name}_toppra_s"] = round(d.toppra, 4)
+        row[f"{name}_jerk_optimum_s"] = round(d.jerk_optimum, 4)
+        row[f"{name}_ratio"] = round(d.ours / d.toppra, 3)
+    return row
 
 
 def jerk_scaling(factors: list[float]) -> list[dict]:
@@ -274,11 +317,28 @@ def jerk_scaling(factors: list[float]) -> list[dict]:
         axes = tuple(dataclasses.replace(ax, max_jerk=ax.max_jerk * k) for ax in P.axes)
         p = dataclasses.replace(P, axes=axes, tcp_max_jerk=P.tcp_max_jerk * k)
         per = _durations(refs, p)
-        ours, topp = _totals(per)
+        total = _totals(per)
         rows.append({"name": "cp_duration_jerk_scaled", "jerk_factor": k,
-                     "value": round(ours, 4), "unit": "s", "peer_value": round(topp, 4),
-                     "ratio": round(ours / topp, 4),
-                     **{f"{n}_ratio": round(a / b, 3) for n, (a, b) in per.items()}})
+                     "value": round(total.ours, 4), "unit": "s",
+                     "peer_value": round(total.toppra, 4),
+                     "ratio": round(total.ours / total.toppra, 4),
+                     **_duration_fields(total, per)})
+    return rows
+
+
+def jerk_shares(shares: list[float]) -> list[dict]:
+    """``cp_duration`` with the jerk optimum at each share of the jerk limits (docs/planning.md:
+    the bracket of what the limits allow); not part of ``make bench``:
+    ``python -m bench.planning --jerk-share 1 0.8``."""
+    refs = reference_programs()
+    rows = []
+    for share in shares:
+        per = _durations(refs, P, share)
+        total = _totals(per)
+        rows.append({"name": "cp_duration", "value": round(total.ours, 4), "unit": "s",
+                     "peer_value": round(total.toppra, 4),
+                     "ratio": round(total.ours / total.toppra, 4),
+                     **_duration_fields(total, per, share)})
     return rows
 
 
@@ -295,14 +355,11 @@ def run() -> list[dict]:
     rows = [_ptp_bench()]
     refs = reference_programs()
     per = _durations(refs)
-    ours_total, topp_total = _totals(per)
-    row = {"name": "cp_duration", "value": round(ours_total, 4), "unit": "s",
-           "peer": "toppra (no jerk limit)", "peer_value": round(topp_total, 4),
-           "ratio": round(ours_total / topp_total, 4), "target": "ratio <= 1.15"}
-    for name, (a, b) in per.items():
-        row[f"{name}_s"] = round(a, 4)
-        row[f"{name}_toppra_s"] = round(b, 4)
-        row[f"{name}_ratio"] = round(a / b, 3)
+    total = _totals(per)
+    row = {"name": "cp_duration", "value": round(total.ours, 4), "unit": "s",
+           "peer": "toppra (no jerk limit)", "peer_value": round(total.toppra, 4),
+           "ratio": round(total.ours / total.toppra, 4), "target": "ratio <= 1.15",
+           **_duration_fields(total, per)}
     rows.append(row)
 
     # the reference programs at 2 kHz: path error, limits, cycle time
@@ -361,6 +418,9 @@ if __name__ == "__main__":  # pragma: no cover
 
     if sys.argv[1:2] == ["--jerk-scaling"]:
         for r in jerk_scaling([float(a) for a in sys.argv[2:]] or [1.0, 3.0, 10.0]):
+            print(json.dumps(r))
+    elif sys.argv[1:2] == ["--jerk-share"]:
+        for r in jerk_shares([float(a) for a in sys.argv[2:]] or [1.0, JERK_SHARE]):
             print(json.dumps(r))
     else:
         for r in run():
