@@ -39,6 +39,30 @@ def test_setpoint_round_trip(seq: int, first: int, t_ns: int, n: int,
     assert np.array_equal(frame.samples, samples)
 
 
+def test_setpoint_values_and_block_encoding_are_the_same_frames() -> None:
+    rng = np.random.default_rng(7)
+    block = rng.normal(size=(8, 7, 3)) * 10.0 ** rng.integers(-300, 300, size=(8, 7, 3))
+    block[0, 0, 0] = -0.0
+    payloads = codecs.encode_setpoints(9, 40, 123, block, flags=codecs.SETPOINT_MONOTONIC)
+    assert payloads == [codecs.encode_setpoint(9, 40, 123, block[:, i],
+                                               flags=codecs.SETPOINT_MONOTONIC)
+                        for i in range(7)]
+    seq, first, t_ns, flags, values = codecs.decode_setpoint_values(payloads[3])
+    assert (seq, first, t_ns, flags) == (9, 40, 123, codecs.SETPOINT_MONOTONIC)
+    assert np.array_equal(np.array(values), block[:, 3].ravel())
+    huge = codecs.encode_setpoint(1, 0, 0, np.full((2, 3), 1e308))  # the sum overflows: finite
+    assert codecs.decode_setpoint_values(huge)[4] == (1e308,) * 6
+    nan = huge[:24] + struct.pack("<6d", 0, 0, 0, 0, math.inf, 0)
+    with pytest.raises(CodecError, match="setpoint samples must be finite"):
+        codecs.decode_setpoint_values(nan)
+    with pytest.raises(CodecError, match="setpoint length = 71 bytes, expected 72 for count"):
+        codecs.decode_setpoint_values(huge[:-1])
+    with pytest.raises(CodecError, match=r"samples shape = \(0, 7, 3\) must be \(n, axes, 3\)"):
+        codecs.encode_setpoints(1, 0, 0, np.zeros((0, 7, 3)))
+    with pytest.raises(CodecError, match="samples must be finite"):
+        codecs.encode_setpoints(1, 0, 0, np.full((1, 7, 3), math.nan))
+
+
 def test_setpoint_layout_is_the_documented_one() -> None:
     payload = codecs.encode_setpoint(7, 1000, 500_000_000, np.array([[0.1, 0.2, 0.3]]))
     assert payload[:24] == struct.pack("<BBHIqq", 1, 1, 0, 7, 1000, 500_000_000)

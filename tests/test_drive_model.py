@@ -252,3 +252,27 @@ def test_try_fast_chunks_advances_what_try_fast_advances_chunk_by_chunk(axis: st
         assert fe_bulk == pytest.approx(fe_one, abs=1e-12)  # a difference of positions
         assert np.all(np.abs(bulk.z - one.z) <= _Z_TOL)
     assert taken["one"] == taken["bulk"] and 0 < taken["bulk"] < samples.shape[0]
+
+
+@pytest.mark.parametrize("axis", ["d1", "th2", "l1"])
+def test_remembered_quiet_chunks_give_what_the_product_gives(axis: str) -> None:
+    """An axis standing on a constant setpoint, in the chunk lengths of real-time wake-ups
+    (8 samples, now and then the 1 or 7 of a late or early one): the chunks that try_fast takes
+    from its memory leave the same state, bit for bit, as the product in a model that
+    remembers nothing."""
+    p = default_drive_params(axis)
+    start = p.min_position + 0.3 * (p.max_position - p.min_position)
+    kept, fresh = AxisModel(p, start), AxisModel(p, start)
+    rng = np.random.default_rng(3)
+    hits = 0
+    for _ in range(600):
+        k = int(rng.choice([8] * 10 + [1, 7]))
+        chunk = np.tile([start, 0.0, 0.0], (k, 1))
+        remembered = len(kept._quiet_memo)
+        quiet = kept.try_fast(chunk)
+        hits += len(kept._quiet_memo) == remembered
+        fresh._quiet_memo.clear()
+        assert quiet is not None and quiet == fresh.try_fast(chunk)
+        assert kept.z.tobytes() == fresh.z.tobytes()
+        assert kept.prev.tobytes() == fresh.prev.tobytes()
+    assert hits > 200  # the state soon cycles through a few hundred values at most

@@ -75,3 +75,20 @@ def test_too_far_ahead_and_bad_arguments() -> None:
     assert p.refused == 1
     with pytest.raises(ValueError, match="delay = -1 must be >= 0"):
         Playout(delay=-1, idle_after=5)
+
+
+def test_values_and_frames_fill_the_buffer_alike() -> None:
+    a, b = Playout(delay=2, idle_after=5), Playout(delay=2, idle_after=5)
+    for first, n, clock in ((0, 8, 0), (8, 8, 4), (14, 4, 8), (40, 2, 12)):
+        f = frame(first, n)
+        a.put(f, clock)
+        b.put_values(f.first_sample, f.t_ns, f.flags, tuple(f.samples.ravel()), clock)
+    values, present = b.take_values(16, 2)
+    assert present is None and list(values[:, 0]) == list(range(16))  # complete: no flags
+    ref, ref_present = a.take(16, 2)
+    assert ref_present.all() and np.array_equal(values, ref)
+    values, present = b.take_values(30, 18)  # 16, 17, five missing: over, 40, 41 forgotten
+    ref, ref_present = a.take(30, 18)
+    assert present is not None and np.array_equal(present, ref_present)
+    assert np.array_equal(values, ref) and list(np.flatnonzero(present)) == [0, 1]
+    assert b.offset is None and (a.last_index, a.late) == (b.last_index, b.late)

@@ -80,6 +80,7 @@ import math
 import struct
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import NamedTuple
 
 import numpy as np
 
@@ -263,6 +264,33 @@ def encode_setpoint(seq: int, first_sample: int, t_ns: int, samples: np.ndarray,
     return head + arr.tobytes()
 
 
+def encode_setpoints(seq: int, first_sample: int, t_ns: int, samples: np.ndarray, *,
+                     flags: int = 0) -> list[bytes]:
+    """:func:`encode_setpoint` for every axis of ``samples``, shape (n, axes, 3), at once: the
+    same payloads, with one check and one copy for all (the controller sends seven a frame).
+
+    Raises:
+        CodecError: as :func:`encode_setpoint`.
+    """
+    arr = np.asarray(samples, dtype="<f8")
+    if arr.ndim != 3 or arr.shape[2] != 3 or not 1 <= arr.shape[0] <= MAX_VIRTUAL_SAMPLES:
+        raise CodecError(f"samples shape = {tuple(np.shape(samples))} must be (n, axes, 3) "
+                         f"with n = 1..{MAX_VIRTUAL_SAMPLES}")
+    if not np.isfinite(arr).all():
+        raise CodecError("samples must be finite (NaN or infinity found)")
+    if flags & ~SETPOINT_MONOTONIC:
+        raise CodecError(f"setpoint flags = 0x{flags:04X} has unknown bits")
+    try:
+        head = SETPOINT_HEADER.pack(VERSION, arr.shape[0], flags, seq & 0xFFFFFFFF,
+                                    first_sample, t_ns)
+    except struct.error as exc:
+        raise CodecError(f"setpoint header out of range (first_sample = {first_sample!r}, "
+                         f"t_ns = {t_ns!r}): {exc}") from exc
+    data = arr.transpose(1, 0, 2).tobytes()  # axis by axis, each (n, 3) in C order
+    size = 24 * arr.shape[0]
+    return [head + data[size * i:size * (i + 1)] for i in range(arr.shape[1])]
+
+
 def decode_setpoint(payload: bytes | bytearray | memoryview) -> SetpointFrame:
     """Unpack a setpoint frame.
 
@@ -270,6 +298,43 @@ def decode_setpoint(payload: bytes | bytearray | memoryview) -> SetpointFrame:
         CodecError: naming the field that is wrong.
     """
     data = bytes(payload)
+    count, flags, seq, first, t_ns = _setpoint_header(data)
+    samples = np.frombuffer(data, dtype="<f8", offset=SETPOINT_HEADER.size).reshape(count, 3)
+    if not np.isfinite(samples).all():
+        raise CodecError("setpoint samples must be finite (NaN or infinity found)")
+    return SetpointFrame(seq, first, t_ns, samples.astype(float), flags)
+
+
+def decode_setpoint_values(payload: bytes | bytearray | memoryview
+                           ) -> tuple[int, int, int, int, tuple[float, ...]]:
+    """Unpack a setpoint frame without numpy (the real-time drive loop: after each sleep the
+    caches are cold, and every numpy call there costs several microseconds).
+
+    Returns:
+        ``(seq, first_sample, t_ns, flags, values)``, ``values`` the 3 n numbers in frame order
+        (position, velocity, acceleration of each sample).
+
+    Raises:
+        CodecError: as :func:`decode_setpoint`.
+    """
+    data = bytes(payload)
+    count, flags, seq, first, t_ns = _setpoint_header(data)
+    values_format = _SAMPLES_FORMATS.get(count)
+    if values_format is None:
+        values_format = _SAMPLES_FORMATS[count] = struct.Struct(f"<{3 * count}d")
+    values: tuple[float, ...] = values_format.unpack_from(data, SETPOINT_HEADER.size)
+    total = sum(values)  # finite if every value is; else maybe only an overflow: look closer
+    if total - total != 0.0 and not all(map(math.isfinite, values)):
+        raise CodecError("setpoint samples must be finite (NaN or infinity found)")
+    return seq, first, t_ns, flags, values
+
+
+def _setpoint_header(data: bytes) -> tuple[int, int, int, int, int]:
+    """``(count, flags, seq, first_sample, t_ns)`` of a setpoint frame, its length checked.
+
+    Raises:
+        CodecError: naming the field that is wrong.
+    """
     if len(data) < SETPOINT_HEADER.size:
         raise CodecError(f"setpoint length = {len(data)} bytes is below the "
                          f"{SETPOINT_HEADER.size}-byte header")
@@ -284,10 +349,11 @@ def decode_setpoint(payload: bytes | bytearray | memoryview) -> SetpointFrame:
     if len(data) != expect:
         raise CodecError(f"setpoint length = {len(data)} bytes, expected {expect} for "
                          f"count = {count}")
-    samples = np.frombuffer(data, dtype="<f8", offset=SETPOINT_HEADER.size).reshape(count, 3)
-    if not np.isfinite(samples).all():
-        raise CodecError("setpoint samples must be finite (NaN or infinity found)")
-    return SetpointFrame(seq, first, t_ns, samples.astype(float), flags)
+    return count, flags, seq, first, t_ns
+
+
+_SAMPLES_FORMATS: dict[int, struct.Struct] = {}
+"""The ``struct`` of a frame's samples by count."""
 
 
 @dataclass(frozen=True)
@@ -357,9 +423,13 @@ def decode_control(payload: bytes | bytearray | memoryview) -> ControlMessage:
                           value, bool(flags & CONTROL_CLEAR))
 
 
-@dataclass(frozen=True)
-class DriveActual:
-    """What a drive reports every frame (SI at the joint)."""
+class DriveActual(NamedTuple):
+    """What a drive reports every frame (SI at the joint).
+
+    A named tuple rather than a frozen dataclass: it is built for every actual on both sides
+    of the bus (7 drives x 125 per second in real time), and a frozen dataclass of 18 fields
+    takes six times as long to build (5 us against 0.8 us here, warm).
+    """
 
     reason: ActualReason
     """Why it was published."""

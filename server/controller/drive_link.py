@@ -107,6 +107,7 @@ class DriveLink:
         self.axes = axes
         self.index = {axis: i for i, axis in enumerate(axes)}
         self.links = [AxisLink(axis) for axis in axes]
+        self._axis_by_key: dict[str, int | None] = {}
         self._cond = threading.Condition()
         # In lockstep (virtual time) never dropped, since the controller waits for the answer
         # to every frame; in real time a frame that cannot go now is stale. Not express: the
@@ -150,11 +151,17 @@ class DriveLink:
             pub.undeclare()
 
     def _axis_of(self, key: str) -> int | None:
+        known = self._axis_by_key.get(key, -1)  # each key parsed once (every actual asks)
+        if known != -1:
+            return known
         try:
             _, axis, _ = keys.parse_drive_key(key)
         except ValueError:
             return None
-        return self.index.get(axis)
+        i = self.index.get(axis)
+        if len(self._axis_by_key) < 64:
+            self._axis_by_key[key] = i
+        return i
 
     def _on_actual(self, sample: zenoh.Sample) -> None:
         with self._cond:
@@ -213,9 +220,9 @@ class DriveLink:
         ``t_ns`` is the due time of the first sample: monotonic [ns] with
         ``codecs.SETPOINT_MONOTONIC`` in ``flags`` (real time), else virtual.
         """
-        for i, pub in enumerate(self._setpoint):
-            pub.put(codecs.encode_setpoint(seq, first_sample, t_ns, samples[:, i, :],
-                                           flags=flags))
+        payloads = codecs.encode_setpoints(seq, first_sample, t_ns, samples, flags=flags)
+        for pub, payload in zip(self._setpoint, payloads, strict=True):
+            pub.put(payload)
 
     def send_control(self, controlword: int | None = None, axes: list[int] | None = None,
                      injection: codecs.Injection = codecs.Injection.NONE, value: float = 0.0,

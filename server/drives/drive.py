@@ -189,7 +189,7 @@ class Drive:
         """
         samples = np.asarray(samples, dtype=float).reshape(-1, 3)
         k = samples.shape[0]
-        if present is None:
+        if present is None or present.all():
             if self.state == State.OPERATION_ENABLED and np.isfinite(samples).all():
                 self.missing_run = 0
                 self.streaming = True
@@ -236,7 +236,11 @@ class Drive:
     @property
     def statusword(self) -> int:
         """CiA 402 statusword (cyclic synchronous position mode)."""
-        fe = abs(self.following_error)
+        return self._statusword(self.following_error)
+
+    def _statusword(self, following_error: float) -> int:
+        """:attr:`statusword`, given :attr:`following_error`."""
+        fe = abs(following_error)
         window = self.params.following_error_window
         target = (self.state == State.OPERATION_ENABLED and self.model.prev[1] == 0.0
                   and fe < 0.1 * window)
@@ -265,13 +269,13 @@ class Drive:
         """
         fe_max = self._fe_max
         self._fe_max = 0.0
+        fe = self.following_error
+        model = self.model
         return DriveActual(
-            reason=reason, state=self.state, statusword=self.statusword, fault=self.fault,
-            injections=self.injection_mask, seq=seq, control_seq=control_seq,
-            sample=self.sample if sample is None else sample, t_ns=t_ns, position=self._measured,
-            velocity=self.model.velocity, current=self.model.current, demand=self.demand,
-            following_error=self.following_error, max_following_error=fe_max,
-            underruns=self.underruns, late=self.late)
+            reason, self.state, self._statusword(fe), self.fault,
+            self.injection_mask if self.injections else 0, seq, control_seq,
+            self.sample if sample is None else sample, t_ns, self._measured, model.velocity,
+            model.current, float(model.prev[0]), fe, fe_max, self.underruns, self.late)
 
     # -- internals ------------------------------------------------------------------------------
     def _enter(self, new: State, number: int) -> None:
@@ -334,7 +338,7 @@ class Drive:
         quiet = check_following and not self.injections
         while done < n:
             if quiet:
-                done += self._run_quiet(refs[done:])
+                done += self._run_quiet(refs[done:] if done else refs)
                 if done == n:
                     break
             rest = refs[done:done + MAX_CHUNK] if quiet else refs[done:]

@@ -54,6 +54,9 @@ BULK_CHUNKS = 30
 """Most 8-sample chunks in one product of :meth:`AxisModel.try_fast_chunks` (a 240-sample
 virtual-time frame)."""
 
+QUIET_MEMO_SIZE = 512
+"""Most quiet chunks :meth:`AxisModel.try_fast` remembers (then it starts afresh)."""
+
 BULK_MIN_CHUNKS = 4
 """Fewest chunks worth :meth:`AxisModel.try_fast_chunks`: its product costs about 47 us from
 2 to 4 chunks, :meth:`AxisModel.try_fast` 15 us a chunk (break-even at 3)."""
@@ -216,6 +219,9 @@ class AxisModel:
         self._tails = [np.array([self.tload, 1.0]), np.array([self.tload - self.tc, 1.0]),
                        np.array([self.tload + self.tc, 1.0])]
         self._tail_drive = [t @ b.tail_to_z for t, b in zip(self._tails, self._bulk, strict=True)]
+        self._quiet_memo: dict[bytes, tuple[np.ndarray, tuple[float, float]]] = {}
+        """Quiet chunks of :meth:`try_fast` from rest: their input ``[z, prev, samples, T_d,
+        1]`` as bytes -> ``(z after it, its result)``."""
         self.z = np.zeros(5)
         self.prev = np.zeros(3)
         self.set_position(position)
@@ -267,6 +273,12 @@ class AxisModel:
         its window and the demand and the position inside the range. All of it is one matrix-vector
         product whose check rows must all stay within -1..1.
 
+        Quiet chunks that start at rest (zero velocity and acceleration demanded) are
+        remembered by their exact input (up to :data:`QUIET_MEMO_SIZE`): an axis that stands
+        in Operation enabled on a constant setpoint soon cycles through a few states only (19 to
+        a few hundred, to the last bit, with the chunk lengths that the wake-ups give), so its
+        chunks are taken as they were, without the product.
+
         Args:
             samples: shape (k, 3), k = 1..8, joint units (position, velocity, acceleration).
 
@@ -276,15 +288,28 @@ class AxisModel:
         """
         k = samples.shape[0]
         regime = self._regime(float(self.z[1]))
+        prev = self.prev
+        x = np.concatenate((self.z, prev, samples.ravel(), self._tails[regime]))
+        key = x.tobytes() if prev[1] == 0.0 and prev[2] == 0.0 else None  # at rest: remember
+        known = None if key is None else self._quiet_memo.get(key)
+        if known is not None:  # the same chunk from the same state again
+            self.z = known[0].copy()
+            self.prev = x[5 + 3 * k:8 + 3 * k]
+            return known[1]
         mat_t, n_check, n_fe = self._fast[regime][k - 1]
-        y = np.concatenate((self.z, self.prev, samples.ravel(), self._tails[regime])) @ mat_t
+        y = x @ mat_t
         checks = np.abs(y[:n_check])
         if checks.max() > 1.0:
             return None
         self.z = y[n_check:]
-        self.prev = samples[k - 1].copy()
-        return (float(checks[n_check - n_fe:].max()) * self.params.following_error_window,
-                float(self.z[2]) / self.ratio)
+        self.prev = x[5 + 3 * k:8 + 3 * k]  # samples[k - 1]
+        result = (float(checks[n_check - n_fe:].max()) * self.params.following_error_window,
+                  float(self.z[2]) / self.ratio)
+        if key is not None:
+            if len(self._quiet_memo) >= QUIET_MEMO_SIZE:
+                self._quiet_memo.clear()
+            self._quiet_memo[key] = (self.z.copy(), result)
+        return result
 
     def try_fast_chunks(self, samples: np.ndarray) -> tuple[int, float]:
         """Advance the leading run of whole 8-sample chunks in which nothing happens, at once.

@@ -57,6 +57,7 @@ from server.bus.codecs import (
     FaultCode,
     decode_control,
     decode_setpoint,
+    decode_setpoint_values,
     encode_actual,
 )
 from server.bus.realtime import quiet_gc, realtime_zenoh_threads
@@ -79,6 +80,12 @@ MAX_VIRTUAL_GAP = 20000
 """Most missing samples a virtual-time frame may skip over (10 s)."""
 INBOX_CAPACITY = 1024
 """Frames or control messages a channel holds between two wake-ups of the loop."""
+ZENOH_RUNTIME = "(rx: (handover: app), tx: (handover: app), net: (handover: app), " \
+    "acc: (handover: app))"
+"""Zenoh's runtimes in a real-time drive process, all on one thread (``ZENOH_RUNTIME`` in the
+environment overrides it). A drive receives a small frame every 4 ms and has no Python
+callback but the controller's liveliness; with Zenoh's default five threads, which hand each
+frame on from one to the next, they took 2.9 % of a core per drive, on one 1.8 %."""
 
 log = logging.getLogger("agebot.drive")
 
@@ -339,12 +346,13 @@ class DriveProcess:
                 self.publish(ActualReason.CONTROL)
             while (message := setpoints.try_recv()) is not None:
                 try:
-                    frame = decode_setpoint(message.payload.to_bytes())
+                    seq, first, t_ns, flags, values = decode_setpoint_values(
+                        message.payload.to_bytes())
                 except CodecError as exc:
                     self.bad_frame(exc)
                     continue
-                playout.put(frame, clock)
-                self.seq = frame.seq
+                playout.put_values(first, t_ns, flags, values, clock)
+                self.seq = seq
 
         while not self.stop.is_set():
             take_in()
@@ -361,7 +369,7 @@ class DriveProcess:
                 now = time.monotonic_ns()
             due = (now - t0) // SAMPLE_PERIOD_NS + 1 - clock
             if due > 0:
-                samples, present = playout.take(due, clock)
+                samples, present = playout.take_values(due, clock)
                 drive.advance(samples, present)
                 clock += due
                 self.stream_index = playout.last_index
@@ -425,6 +433,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"agebot drive: --secure {args.secure}: {exc}", file=sys.stderr)
             return EXIT_USAGE
         user, password = cred["user"], cred["password"]
+    # read once as Zenoh starts (in lockstep the callbacks do the work, on Zenoh's threads)
+    own_runtime = not args.virtual_time and "ZENOH_RUNTIME" not in os.environ
+    if own_runtime:
+        os.environ["ZENOH_RUNTIME"] = ZENOH_RUNTIME
     try:
         with realtime_zenoh_threads(15, enabled=not args.virtual_time):  # the loop stays in CFS
             session = open_session("client", connect=args.connect or [DEFAULT_ENDPOINT],
@@ -435,6 +447,9 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # zenoh.ZError: no router there
         print(f"agebot drive {args.axis}: cannot open Zenoh: {exc}", file=sys.stderr)
         return EXIT_ZENOH
+    finally:
+        if own_runtime:
+            del os.environ["ZENOH_RUNTIME"]
     alive_key = keys.drive_alive_key(args.robot_id, args.axis)
     try:
         for reply in session.liveliness().get(alive_key, timeout=0.5):
