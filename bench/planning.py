@@ -8,7 +8,7 @@
   feed; peer: TOPP-RA (time-optimal, no jerk limit) on the same joint path with the same
   velocity and acceleration limits (axes, TCP speed and tangential acceleration, TCP normal
   acceleration). Extra: ``jerk_optimum_s``, a near-time-optimal law that also keeps the jerk
-  limits (bench/jerk_optimum.py, at ``JERK_SHARE`` of them), its ratio over TOPP-RA and ours
+  limits (bench/_jerk_optimum.py, at ``JERK_SHARE`` of them), its ratio over TOPP-RA and ours
   over it: how much of the gap the jerk limits themselves cost.
 - ``cp_path_error``: largest distance [µm] of the 2 kHz TCP samples (forward kinematics of the
   joint setpoints) from the exact geometry at the same path parameter.
@@ -48,7 +48,7 @@ from agebot_core.planning import (
 from agebot_core.planning.feedrate import PathTable
 from agebot_core.planning.interpolator import _CpBlock, compile_program
 from agebot_core.planning.paths import ORIENTATION_RADIUS
-from bench.jerk_optimum import JERK_SHARE, jerk_optimum
+from bench._jerk_optimum import JERK_SHARE, jerk_optimum
 
 P = DEFAULT_PARAMS
 DT = 0.0005
@@ -258,7 +258,7 @@ class Durations(NamedTuple):
     toppra: float
     """TOPP-RA's (no jerk limit)."""
     jerk_optimum: float
-    """The jerk-limited near-optimum's (bench/jerk_optimum.py)."""
+    """The jerk-limited near-optimum's (bench/_jerk_optimum.py)."""
     optimum_peak_jerk: float
     """Largest jerk over its limit of the optimum's 2 kHz resampling [-]."""
     optimum_over_share: float

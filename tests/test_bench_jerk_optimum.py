@@ -1,4 +1,4 @@
-"""The cp_duration bench's jerk-limited reference (bench/jerk_optimum.py) against an exact one.
+"""The cp_duration bench's jerk-limited reference (bench/_jerk_optimum.py) against an exact one.
 
 On a straight line that moves d1 alone, the time-optimal jerk-limited law is ruckig's 1-DoF
 rest-to-rest move with the lowest of d1's and the TCP's limits: the reference must find its
@@ -16,7 +16,7 @@ from ruckig import InputParameter, Result, Ruckig, Trajectory
 from agebot_core.kinematics import inverse_kinematics
 from agebot_core.params import DEFAULT_PARAMS as P
 from agebot_core.planning import Lin, simulate
-from bench.jerk_optimum import jerk_optimum
+from bench._jerk_optimum import jerk_optimum
 from bench.planning import _cp_tables
 
 
