@@ -230,6 +230,23 @@ class SetpointFrame:
     """Header flags (:data:`SETPOINT_MONOTONIC`)."""
 
 
+def _setpoint_head(seq: int, first_sample: int, t_ns: int, arr: np.ndarray, flags: int
+                   ) -> bytes:
+    """The header of setpoint frames of ``arr``'s ``shape[0]`` samples, once ``arr``'s values
+    are checked finite and ``flags`` known (:func:`encode_setpoint`, :func:`encode_setpoints`)."""
+    if not np.isfinite(arr).all():
+        raise CodecError("samples must be finite (NaN or infinity found)")
+    if flags & ~SETPOINT_MONOTONIC:
+        raise CodecError(f"setpoint flags = 0x{flags:04X} has unknown bits")
+    try:
+        head = SETPOINT_HEADER.pack(VERSION, arr.shape[0], flags, seq & 0xFFFFFFFF,
+                                    first_sample, t_ns)
+    except struct.error as exc:
+        raise CodecError(f"setpoint header out of range (first_sample = {first_sample!r}, "
+                         f"t_ns = {t_ns!r}): {exc}") from exc
+    return head
+
+
 def encode_setpoint(seq: int, first_sample: int, t_ns: int, samples: np.ndarray, *,
                     flags: int = 0) -> bytes:
     """Pack a setpoint frame; ``samples`` has shape (n, 3) with n = 1..8 (64 in virtual time).
@@ -251,16 +268,7 @@ def encode_setpoint(seq: int, first_sample: int, t_ns: int, samples: np.ndarray,
     if arr.ndim != 2 or arr.shape[1] != 3 or not 1 <= arr.shape[0] <= MAX_VIRTUAL_SAMPLES:
         raise CodecError(f"samples shape = {tuple(np.shape(samples))} must be (n, 3) with "
                          f"n = 1..{MAX_VIRTUAL_SAMPLES}")
-    if not np.isfinite(arr).all():
-        raise CodecError("samples must be finite (NaN or infinity found)")
-    if flags & ~SETPOINT_MONOTONIC:
-        raise CodecError(f"setpoint flags = 0x{flags:04X} has unknown bits")
-    try:
-        head = SETPOINT_HEADER.pack(VERSION, arr.shape[0], flags, seq & 0xFFFFFFFF,
-                                    first_sample, t_ns)
-    except struct.error as exc:
-        raise CodecError(f"setpoint header out of range (first_sample = {first_sample!r}, "
-                         f"t_ns = {t_ns!r}): {exc}") from exc
+    head = _setpoint_head(seq, first_sample, t_ns, arr, flags)
     return head + arr.tobytes()
 
 
@@ -276,16 +284,7 @@ def encode_setpoints(seq: int, first_sample: int, t_ns: int, samples: np.ndarray
     if arr.ndim != 3 or arr.shape[2] != 3 or not 1 <= arr.shape[0] <= MAX_VIRTUAL_SAMPLES:
         raise CodecError(f"samples shape = {tuple(np.shape(samples))} must be (n, axes, 3) "
                          f"with n = 1..{MAX_VIRTUAL_SAMPLES}")
-    if not np.isfinite(arr).all():
-        raise CodecError("samples must be finite (NaN or infinity found)")
-    if flags & ~SETPOINT_MONOTONIC:
-        raise CodecError(f"setpoint flags = 0x{flags:04X} has unknown bits")
-    try:
-        head = SETPOINT_HEADER.pack(VERSION, arr.shape[0], flags, seq & 0xFFFFFFFF,
-                                    first_sample, t_ns)
-    except struct.error as exc:
-        raise CodecError(f"setpoint header out of range (first_sample = {first_sample!r}, "
-                         f"t_ns = {t_ns!r}): {exc}") from exc
+    head = _setpoint_head(seq, first_sample, t_ns, arr, flags)
     data = arr.transpose(1, 0, 2).tobytes()  # axis by axis, each (n, 3) in C order
     size = 24 * arr.shape[0]
     return [head + data[size * i:size * (i + 1)] for i in range(arr.shape[1])]
