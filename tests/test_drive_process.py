@@ -10,6 +10,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -41,6 +42,7 @@ from server.bus.zenoh_session import free_tcp_endpoint, open_session
 from server.controller.drive_link import DriveLink
 from server.drives.inproc import InProcessDrives
 from server.drives.params import default_drive_params
+from server.drives.process import DriveProcess
 
 ROOT = Path(__file__).resolve().parents[1]
 S = DriveState
@@ -368,6 +370,45 @@ def test_the_controller_counts_a_drive_token_gone_and_back_at_once(
         token.undeclare()
     finally:
         drive.close()
+        link.close()
+
+
+def _liveliness_sample(key: str, kind: zenoh.SampleKind) -> Any:
+    """What the liveliness callbacks read of a Zenoh sample (Zenoh delivers a duplicate
+    DELETE only now and then, eclipse-zenoh/zenoh#1438: it cannot be provoked on demand)."""
+    return SimpleNamespace(key_expr=key, kind=kind)
+
+
+def test_a_duplicate_controller_delete_is_one_loss() -> None:
+    """A second DELETE of the controller's token, with no PUT between, must not count as a
+    second loss: it would fault the drive again after the first fault was reset."""
+    drive = SimpleNamespace(controller_alive=False, controller_seen=False, controller_losses=0)
+    key = keys.controller_alive_key("r")
+    on_controller = DriveProcess._on_controller
+    on_controller(drive, _liveliness_sample(key, zenoh.SampleKind.DELETE))  # type: ignore[arg-type]
+    assert drive.controller_losses == 0  # never seen: no loss
+    for kind, losses in ((zenoh.SampleKind.PUT, 0), (zenoh.SampleKind.DELETE, 1),
+                         (zenoh.SampleKind.DELETE, 1), (zenoh.SampleKind.PUT, 1),
+                         (zenoh.SampleKind.DELETE, 2)):
+        on_controller(drive, _liveliness_sample(key, kind))  # type: ignore[arg-type]
+        assert (drive.controller_losses, drive.controller_alive) == \
+            (losses, kind == zenoh.SampleKind.PUT)
+
+
+def test_the_controller_counts_a_duplicate_drive_delete_once(
+        router: tuple[zenoh.Session, str]) -> None:
+    session, _ = router
+    rid = f"drvtest{next(_IDS)}"
+    link = DriveLink(session, rid)
+    try:
+        key = keys.drive_alive_key(rid, "th2")
+        i = link.index["th2"]
+        for kind, losses in ((zenoh.SampleKind.PUT, 0), (zenoh.SampleKind.DELETE, 1),
+                             (zenoh.SampleKind.DELETE, 1), (zenoh.SampleKind.PUT, 1)):
+            link._on_alive(_liveliness_sample(key, kind))
+            assert (link.links[i].losses, link.links[i].alive) == \
+                (losses, kind == zenoh.SampleKind.PUT)
+    finally:
         link.close()
 
 

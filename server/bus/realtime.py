@@ -168,6 +168,34 @@ def realtime_zenoh_threads(priority: int, enabled: bool = True) -> Iterator[None
         make_realtime(mode="nice")
 
 
+ONE_THREAD_RUNTIME = "(rx: (handover: app), tx: (handover: app), net: (handover: app), " \
+    "acc: (handover: app))"
+"""Zenoh's runtimes (``ZENOH_RUNTIME``) all handed over to one thread. Zenoh's default five
+threads pass each message on from one to the next: a wake-up of each per message."""
+
+
+@contextlib.contextmanager
+def one_zenoh_thread(enabled: bool = True) -> Iterator[None]:
+    """Zenoh's runtimes on one thread for this process (:data:`ONE_THREAD_RUNTIME`), if the
+    sessions it opens are opened inside. Zenoh reads ``ZENOH_RUNTIME`` once, as the process's
+    first session opens; an environment that sets it wins, and children started later do not
+    inherit it. ``enabled=False`` changes nothing.
+
+    Only for processes whose Zenoh callbacks are short and whose messages are small: a
+    callback that blocks holds up every message of the process, and in a router on one
+    thread (any ``worker_threads``) a 10 MB reply (``trace/last``) never arrived, see
+    docs/controller.md.
+    """
+    own = enabled and "ZENOH_RUNTIME" not in os.environ
+    if own:
+        os.environ["ZENOH_RUNTIME"] = ONE_THREAD_RUNTIME
+    try:
+        yield
+    finally:
+        if own:
+            del os.environ["ZENOH_RUNTIME"]
+
+
 def leave_realtime_class() -> None:
     """Put the calling thread back in CFS (``SCHED_OTHER``) if it is in a real-time class.
 

@@ -30,7 +30,12 @@ from agebot_core.params import AXIS_NAMES
 from agebot_core.units import joints_to_display
 from server.bus import keys
 from server.bus.config import load_robot_config
-from server.bus.realtime import hold_cpu_wakeup_latency, quiet_gc, realtime_zenoh_threads
+from server.bus.realtime import (
+    hold_cpu_wakeup_latency,
+    leave_realtime_class,
+    quiet_gc,
+    realtime_zenoh_threads,
+)
 from server.bus.security import acl_config, credentials_for, load_profile, write_dictionary
 from server.bus.zenoh_session import open_session
 from server.cli.lifetime import SUPERVISOR_ENV
@@ -99,6 +104,7 @@ class Supervisor:
         self.children: dict[str, Child] = {}
         self.lock = threading.Lock()
         self._dictionary: Path | None = None
+        self._restarts: zenoh.Queryable[zenoh.Handler[zenoh.Query]] | None = None
 
     def endpoints(self) -> list[str]:
         return list(self.args.connect or self.args.listen or [DEFAULT_ENDPOINT])
@@ -131,7 +137,11 @@ class Supervisor:
                 "OPEN: no authentication (loopback default; use --secure to lock it)"
             print(f"agebot: Zenoh router on {', '.join(self.endpoints())}, {note}", flush=True)
         self.session = open_session("client", connect=self.endpoints(), **credentials)
-        self.session.declare_queryable(keys.supervisor_key(a.robot_id, "restart"), self._on_restart)
+        # a channel, served by a thread of its own in CFS: a restart starts a process (tens of
+        # ms) that routing must not wait for, and that must not inherit Zenoh's SCHED_RR
+        self._restarts = self.session.declare_queryable(
+            keys.supervisor_key(a.robot_id, "restart"))
+        threading.Thread(target=self._serve_restarts, name="restarts", daemon=True).start()
 
     def start(self) -> None:
         a = self.args
@@ -164,6 +174,18 @@ class Supervisor:
         print(f"agebot: {latency}", flush=True)
         print(f"agebot: robot {a.robot_id!r} serving ({'virtual' if a.virtual_time else 'real'} "
               "time); Ctrl-C stops the cell", flush=True)
+
+    def _serve_restarts(self) -> None:
+        """Answer ``supervisor/restart`` queries until the session closes (own thread, CFS)."""
+        leave_realtime_class()
+        assert self._restarts is not None
+        while not self.stop_event.is_set():
+            try:
+                query = self._restarts.recv()
+            except zenoh.ZError:  # undeclared: the cell stops
+                return
+            self._on_restart(query)
+            del query  # the reply is final (and leaves a consolidating get) once it is dropped
 
     def _on_restart(self, query: zenoh.Query) -> None:
         try:

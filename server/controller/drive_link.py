@@ -208,8 +208,9 @@ class DriveLink:
             return
         with self._cond:
             link = self.links[i]
+            was_alive = link.alive
             link.alive = sample.kind == zenoh.SampleKind.PUT
-            if not link.alive:
+            if was_alive and not link.alive:  # a duplicate DELETE is no second loss
                 link.losses += 1
             self._cond.notify_all()
 

@@ -60,7 +60,7 @@ from server.bus.codecs import (
     decode_setpoint_values,
     encode_actual,
 )
-from server.bus.realtime import quiet_gc, realtime_zenoh_threads
+from server.bus.realtime import one_zenoh_thread, quiet_gc, realtime_zenoh_threads
 from server.bus.zenoh_session import DEFAULT_ENDPOINT, SessionConfigError, open_session
 from server.drives.drive import Drive, State
 from server.drives.params import (
@@ -80,13 +80,6 @@ MAX_VIRTUAL_GAP = 20000
 """Most missing samples a virtual-time frame may skip over (10 s)."""
 INBOX_CAPACITY = 1024
 """Frames or control messages a channel holds between two wake-ups of the loop."""
-ZENOH_RUNTIME = "(rx: (handover: app), tx: (handover: app), net: (handover: app), " \
-    "acc: (handover: app))"
-"""Zenoh's runtimes in a real-time drive process, all on one thread (``ZENOH_RUNTIME`` in the
-environment overrides it). A drive receives a small frame every 4 ms and has no Python
-callback but the controller's liveliness; with Zenoh's default five threads, which hand each
-frame on from one to the next, they took 2.9 % of a core per drive, on one 1.8 %."""
-
 log = logging.getLogger("agebot.drive")
 
 
@@ -192,11 +185,14 @@ class DriveProcess:
 
     # -- callbacks (zenoh threads) -------------------------------------------------------------
     def _on_controller(self, sample: zenoh.Sample) -> None:
+        """The controller's token came or went. A DELETE while it is already gone is no new
+        loss: Zenoh may deliver one twice (eclipse-zenoh/zenoh#1438), and a second count after
+        the first fault was reset would fault the drive again."""
         if sample.kind == zenoh.SampleKind.PUT:
             self.controller_alive = True
             self.controller_seen = True
         else:
-            if self.controller_seen:
+            if self.controller_alive:
                 self.controller_losses += 1
             self.controller_alive = False
 
@@ -433,12 +429,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"agebot drive: --secure {args.secure}: {exc}", file=sys.stderr)
             return EXIT_USAGE
         user, password = cred["user"], cred["password"]
-    # read once as Zenoh starts (in lockstep the callbacks do the work, on Zenoh's threads)
-    own_runtime = not args.virtual_time and "ZENOH_RUNTIME" not in os.environ
-    if own_runtime:
-        os.environ["ZENOH_RUNTIME"] = ZENOH_RUNTIME
+    # A real-time drive's only Zenoh callback is the controller's liveliness: one thread
+    # (2.9 -> 1.8 % of a core per drive). In lockstep the callbacks do the work.
     try:
-        with realtime_zenoh_threads(15, enabled=not args.virtual_time):  # the loop stays in CFS
+        with one_zenoh_thread(enabled=not args.virtual_time), \
+                realtime_zenoh_threads(15, enabled=not args.virtual_time):  # loop stays in CFS
             session = open_session("client", connect=args.connect or [DEFAULT_ENDPOINT],
                                    user=user, password=password)
     except SessionConfigError as exc:
@@ -447,9 +442,6 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # zenoh.ZError: no router there
         print(f"agebot drive {args.axis}: cannot open Zenoh: {exc}", file=sys.stderr)
         return EXIT_ZENOH
-    finally:
-        if own_runtime:
-            del os.environ["ZENOH_RUNTIME"]
     alive_key = keys.drive_alive_key(args.robot_id, args.axis)
     try:
         for reply in session.liveliness().get(alive_key, timeout=0.5):

@@ -87,8 +87,9 @@ def _assert_stopped_within_limits(robot: Agebot, skip: int) -> None:
 def _reset_to_standby(robot: Agebot) -> None:
     robot.reset()
     robot.enable()
-    assert robot.state()["state"] == "standby", robot.state()["alarms"]
-    assert all(d["fault"] is None for d in robot.state()["drives"])
+    state = robot.state()
+    assert state["state"] == "standby", state["alarms"]
+    assert all(d["fault"] is None for d in state["drives"]), (state["drives"], state["alarms"])
 
 
 def test_frozen_drive_is_lost_within_its_timeout_and_the_cell_recovers(cell: Cell,
