@@ -81,6 +81,9 @@ frame period plus 20 ms of slack for late wake-ups and late frames). With 12 ms,
 beside two busy processes (a software-rendered browser) had every drive count ~185 samples
 that came after their tick (``late`` = ``underruns``) in 40 s of jogging, and d1 faulted on its
 following error; with 24 ms none, beside three. It costs ~12 ms of jog and stop latency."""
+SETTLE_TIMEOUT_S = 0.5
+"""Real time: longest wait, after a motion's last setpoint was computed, for every drive to
+report it played [s] (it takes the look-ahead plus a publication period, ~32 ms)."""
 ACTUAL_TIMEOUT_S = 0.2
 """Real time: a drive whose actuals stop for this long is lost [s]."""
 OVERLOAD_WINDOW_S = 1.0
@@ -220,6 +223,9 @@ class Controller:
         self._thread: threading.Thread | None = None
         self._enable_step: tuple[int, codecs.DriveState, float, Future[Any]] | None = None
         self._after_stop: CellState | None = None
+        self._settling: tuple[int, float, str, str | None] | None = None
+        """Real time: a motion computed to its end whose last sample the drives have yet to
+        play: (that sample, deadline [monotonic s], outcome, error)."""
         self._seq = 0
         self._snapshot_lock = threading.Lock()
         self.snapshot_made = threading.Event()
@@ -389,6 +395,7 @@ class Controller:
                 n = min(codecs.MAX_SAMPLES, due - self.sample)
                 self._frame(n)
             self._supervise_real(now)
+            self._close_when_played(now)
             self._maybe_snapshot()
             next_wake += period
             delay = next_wake - time.monotonic()
@@ -704,6 +711,7 @@ class Controller:
             self._sync_interp(self.cmd, self.cmd_vel, self.cmd_acc)
         self.interp.estop()
         self._after_stop = None
+        self._settling = None
         if self.motion is not None:
             cause = self.alarms[-1].text if self.alarms else "an error stop or E-stop"
             self._motion_finished("stopped", f"stopped by {cause}")
@@ -801,28 +809,59 @@ class Controller:
             self._set_state(CellState.STANDBY)
 
     def _interp_finished(self) -> None:
-        """The interpolator (or a Cartesian jog) came to rest: close the motion."""
-        after = self._after_stop
-        self._after_stop = None
+        """The interpolator (or a Cartesian jog) came to rest: close the motion.
+
+        In real time a program's motion closes (``motion_done``, ``move`` with ``wait``
+        answered, standby) only once every drive has played its last sample, the look-ahead
+        later (:meth:`_close_when_played`): then the measured joints are at the end. A jog
+        closes at once (hold-to-run: the next press must not wait).
+        """
         stopped = self._stop_requested
         self._stop_requested = False
         status = self.interp.status
         if self.state in (CellState.ESTOP, CellState.ERROR_STOP):
+            self._after_stop = None
             self._control(codecs.CW_SHUTDOWN)
             if self.motion is not None:
                 self._motion_finished("stopped", "E-stop or error stop")
             return
+        outcome: tuple[str, str | None] | None = None
         if status == InterpStatus.ERROR:
             self.raise_alarm("motion_failed", f"motion failed: {self.interp.error}")
-            self._motion_finished("failed", self.interp.error)
+            outcome = ("failed", self.interp.error)
         elif self.motion is not None:
             message = self.jog.message if self.motion.kind == "jog" else None
             if self.motion.outcome == "aborting":
-                self._motion_finished("aborted", "aborted by the operator")
+                outcome = ("aborted", "aborted by the operator")
             elif stopped or message:
-                self._motion_finished("stopped", message or "stopped before the end")
+                outcome = ("stopped", message or "stopped before the end")
             else:
-                self._motion_finished("done")
+                outcome = ("done", None)
+            if not self.virtual_time and self.motion.kind != "jog":
+                self._settling = (self.sample, time.monotonic() + SETTLE_TIMEOUT_S, *outcome)
+                return
+        self._close_motion(outcome)
+
+    def _close_when_played(self, now: float) -> None:
+        """Close the motion of :attr:`_settling` once every live drive reports its last sample
+        played (or after :data:`SETTLE_TIMEOUT_S`)."""
+        if self._settling is None:
+            return
+        last, deadline, outcome, error = self._settling
+        if self.motion is None or self.state not in (CellState.MOVING, CellState.STOPPING):
+            self._settling = None  # closed meanwhile (an error stop, an E-stop)
+            return
+        if now < deadline and not all(lk.actual is not None and lk.actual.sample >= last
+                                      for lk in self.link.links if lk.alive):
+            return
+        self._settling = None
+        self._close_motion((outcome, error))
+
+    def _close_motion(self, outcome: tuple[str, str | None] | None) -> None:
+        after = self._after_stop
+        self._after_stop = None
+        if outcome is not None:
+            self._motion_finished(*outcome)
         if self.state in (CellState.MOVING, CellState.STOPPING):
             self._set_state(CellState.STANDBY)
         if after == CellState.DISABLED:

@@ -128,6 +128,20 @@ def test_state_is_never_older_than_a_command_or_the_holder(robot: Agebot) -> Non
     assert "must be a JSON object" in bad["error"]
 
 
+def test_a_waited_move_ends_with_the_measured_joints_at_the_target(robot: Agebot) -> None:
+    """``"wait": true`` answers once every drive has played the last setpoint, the look-ahead
+    (24 ms) after the controller computed it: the measured joints are then at the target.
+    Answered at the computed end, d1 was still ~50 um short (a jerk-limited arrival)."""
+    ready(robot)
+    start = robot.state()["joints"]
+    goal = [start[0] + 80.0, start[1] + 4.0, *start[2:]]  # d1 mm, th1 deg
+    for target in (goal, start):
+        reply = robot.move_ptp(target, speed=0.5)
+        state = robot.state()
+        assert reply["outcome"] == "done" and state["state"] == "standby", (reply, state)
+        assert state["joints"] == pytest.approx(target, abs=0.005), state["drives"]
+
+
 def test_motion_needs_the_lease_and_names_the_holder(cell: Cell, robot: Agebot) -> None:
     with pytest.raises(AgebotApiError, match="nobody holds it"):
         robot.enable()
