@@ -105,7 +105,10 @@ class Agebot:
         if self._lease is not None:
             body.setdefault("lease", self._lease)
         data = json.dumps(body, allow_nan=False)
+        # One controller answers: no consolidation, so its reply is handed over as it arrives
+        # instead of being held for the query's final message (api_rtt p50 -0.07..0.09 ms)
         replies = self.session.get(keys.api_key(self.robot_id, verb), payload=data,
+                                   consolidation=zenoh.ConsolidationMode.NONE,
                                    timeout=self.timeout + float(payload.get("timeout", 0.0)))
         for reply in replies:
             if reply.ok is None:
