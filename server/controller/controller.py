@@ -711,7 +711,6 @@ class Controller:
             self._sync_interp(self.cmd, self.cmd_vel, self.cmd_acc)
         self.interp.estop()
         self._after_stop = None
-        self._settling = None
         if self.motion is not None:
             cause = self.alarms[-1].text if self.alarms else "an error stop or E-stop"
             self._motion_finished("stopped", f"stopped by {cause}")
@@ -795,6 +794,7 @@ class Controller:
 
     def _motion_finished(self, outcome: str, error: str | None = None) -> None:
         motion = self.motion
+        self._settling = None  # closed here, whatever closed it (an E-stop while settling)
         if motion is None:
             return
         self.motion = None
@@ -848,14 +848,10 @@ class Controller:
         if self._settling is None:
             return
         last, deadline, outcome, error = self._settling
-        if self.motion is None or self.state not in (CellState.MOVING, CellState.STOPPING):
-            self._settling = None  # closed meanwhile (an error stop, an E-stop)
-            return
         if now < deadline and not all(lk.actual is not None and lk.actual.sample >= last
                                       for lk in self.link.links if lk.alive):
             return
-        self._settling = None
-        self._close_motion((outcome, error))
+        self._close_motion((outcome, error))  # (clears _settling)
 
     def _close_motion(self, outcome: tuple[str, str | None] | None) -> None:
         after = self._after_stop
