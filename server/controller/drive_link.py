@@ -15,7 +15,7 @@ from agebot_core.params import AXIS_NAMES
 from server.bus import codecs, keys
 
 ACTUAL_QUEUE = 4096
-"""Actuals the channel holds between two polls (7 drives x 125 Hz: 4 ms brings 3-4)."""
+"""Actuals the channel holds between two polls (7 drives x 62.5 Hz: 4 ms brings 1-2)."""
 POLL_PERIOD_S = 0.002
 """How often :meth:`DriveLink.wait_until` takes in actuals itself while it waits [s]."""
 

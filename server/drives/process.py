@@ -80,6 +80,12 @@ MAX_VIRTUAL_GAP = 20000
 """Most missing samples a virtual-time frame may skip over (10 s)."""
 INBOX_CAPACITY = 1024
 """Frames or control messages a channel holds between two wake-ups of the loop."""
+WAKE_PERIOD_MS = 16.0
+"""Real time: the play-out loop's wake-up period [ms]. Each wake-up of seven drive processes
+at nice -20 preempts whatever else runs (a script's client, the router): at 8 ms, ``api/state``
+from a script took 0.35-0.6 ms longer (p50, six interleaved cell pairs, docs/controller.md)."""
+PUBLISH_EVERY_SAMPLES = 32
+"""Real time: 2 kHz samples between two periodic actuals (one per wake-up, 16 ms)."""
 log = logging.getLogger("agebot.drive")
 
 
@@ -97,10 +103,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="lockstep with the controller, deterministic")
     ap.add_argument("--position", type=float, default=0.0,
                     help="initial position [mm or deg] (default 0)")
-    ap.add_argument("--period", type=float, default=8.0,
-                    help="real time: wake-up period of the play-out [ms] (default 8.0)")
-    ap.add_argument("--publish-every", type=int, default=16,
-                    help="real time: samples between two actuals (default 16 = 8 ms)")
+    ap.add_argument("--period", type=float, default=WAKE_PERIOD_MS,
+                    help="real time: wake-up period of the play-out [ms] (default "
+                    f"{WAKE_PERIOD_MS})")
+    ap.add_argument("--publish-every", type=int, default=PUBLISH_EVERY_SAMPLES,
+                    help="real time: samples between two actuals (default "
+                    f"{PUBLISH_EVERY_SAMPLES} = {WAKE_PERIOD_MS:g} ms)")
     ap.add_argument("--orphan-timeout", type=float, default=3.0,
                     help="seconds without a controller before exiting (default 3)")
     ap.add_argument("--startup-timeout", type=float, default=30.0,
