@@ -208,6 +208,9 @@ class Controller:
         self.cmd_vel = np.zeros(7)
         self.cmd_acc = np.zeros(7)
         self.x_cmd = np.zeros(7)
+        self._x_cmd_of: np.ndarray | None = None
+        """The command that :attr:`x_cmd` was computed for (forward kinematics, the wrist by
+        Newton: ~80 us a call in the loop thread, every 4 ms, while the command stands)."""
         self.act = np.zeros(7)
         self.act_vel = np.zeros(7)
         self.x_act = np.zeros(7)
@@ -640,7 +643,9 @@ class Controller:
         x, y, z, phi = sm_forward_xp(self.act[0], self.act[1], self.act[2], self.act[3], self.p,
                                      SCALAR)
         self.x_act = np.array([x, y, z, phi, *wrist])
-        self.x_cmd = self._x_of(self.cmd)
+        if self._x_cmd_of is None or not np.array_equal(self._x_cmd_of, self.cmd):
+            self.x_cmd = self._x_of(self.cmd)
+            self._x_cmd_of = self.cmd.copy()
 
     def _supervise_actuals(self) -> None:
         """Take the actuals in, then stop the cell on a drive fault or a drive that left
