@@ -83,7 +83,7 @@ that came after their tick (``late`` = ``underruns``) in 40 s of jogging, and d1
 following error; with 24 ms none, beside three. It costs ~12 ms of jog and stop latency."""
 SETTLE_TIMEOUT_S = 0.5
 """Real time: longest wait, after a motion's last setpoint was computed, for every drive to
-report it played [s] (it takes the look-ahead plus a publication period, ~32 ms)."""
+report it played [s] (it takes the look-ahead plus a drive's publication period, ~40 ms)."""
 ACTUAL_TIMEOUT_S = 0.2
 """Real time: a drive whose actuals stop for this long is lost [s]."""
 OVERLOAD_WINDOW_S = 1.0

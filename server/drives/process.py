@@ -83,9 +83,10 @@ INBOX_CAPACITY = 1024
 WAKE_PERIOD_MS = 16.0
 """Real time: the play-out loop's wake-up period [ms]. Each wake-up of seven drive processes
 at nice -20 preempts whatever else runs (a script's client, the router): at 8 ms, ``api/state``
-from a script took 0.35-0.6 ms longer (p50, six interleaved cell pairs, docs/controller.md)."""
-PUBLISH_EVERY_SAMPLES = 32
-"""Real time: 2 kHz samples between two periodic actuals (one per wake-up, 16 ms)."""
+from a script took 0.3-0.8 ms longer on a loaded host, about the same on a quiet one (p50,
+twelve interleaved cell pairs, docs/controller.md)."""
+PUBLISH_EVERY_SAMPLES = round(WAKE_PERIOD_MS * 1e-3 / SAMPLE_PERIOD)
+"""Real time: 2 kHz samples between two periodic actuals (one per wake-up)."""
 log = logging.getLogger("agebot.drive")
 
 
