@@ -51,6 +51,16 @@ def _recipe_like() -> list[object]:
     ]
 
 
+def _ptp_dwell() -> list[object]:
+    """PTPs around a long dwell: the batched PTP and dwell cycles, with commands inside."""
+    return [
+        Ptp((0.0, 0.1, 0.0, math.pi / 2, 0.0, 0.0, 0.0), "PCS", FRAME, speed=0.6),
+        Dwell(0.4),
+        Ptp((0.15, 0.05, 0.2, math.pi / 2, 0.1, 0.0, 0.0), "PCS", FRAME, speed=0.9),
+        Dwell(0.2),
+    ]
+
+
 def _run(program: list[object], actions: dict[int, Action], batch: random.Random | None
          ) -> tuple[Interpolator, dict[str, np.ndarray], list[tuple[int, object, float]]]:
     ip = Interpolator(P, DT, inverse_kinematics(X0))
@@ -109,6 +119,31 @@ def test_step_many_gives_the_setpoints_of_single_steps(case: str) -> None:
     assert np.allclose([t for *_, t in ev1], [t for *_, t in ev2], rtol=0.0, atol=1e-12)
     assert ip1.status == ip2.status == InterpStatus.IDLE
     assert np.abs(ip1.q - ip2.q).max() <= 1e-12 and abs(ip1.time - ip2.time) < 1e-9
+
+
+PTP_DWELL_CASES: dict[str, dict[int, Action]] = {
+    "plain": {},
+    "pause_in_ptp_resume_in_dwell": {1200: Interpolator.pause, 2500: Interpolator.resume},
+    "override_in_ptp_and_dwell": {900: lambda ip: ip.set_override(0.4),
+                                  4300: lambda ip: ip.set_override(1.0)},
+    "override_0_in_dwell": {4000: lambda ip: ip.set_override(0.0),
+                            4600: lambda ip: ip.set_override(0.7)},
+    "pause_in_dwell": {6100: Interpolator.pause, 6400: Interpolator.resume},
+    "stop_in_dwell": {4100: Interpolator.stop},
+}
+
+
+@pytest.mark.parametrize("case", sorted(PTP_DWELL_CASES))
+def test_step_many_gives_the_ptp_and_dwell_cycles_of_single_steps_bit_for_bit(case: str
+                                                                              ) -> None:
+    actions = PTP_DWELL_CASES[case]
+    ip1, one, _ = _run(_ptp_dwell(), actions, None)
+    ip2, many, _ = _run(_ptp_dwell(), actions, random.Random(case))
+    assert one["pos"].shape == many["pos"].shape and one["pos"].shape[0] > 3000
+    for key in one:
+        assert np.array_equal(one[key], many[key]), key
+    assert ip1.status == ip2.status and ip1.time == ip2.time
+    assert np.array_equal(ip1.q, ip2.q)
 
 
 def test_step_many_stops_after_the_cycle_that_fires_an_event() -> None:

@@ -768,11 +768,13 @@ class Interpolator:
     def step_many(self, n: int) -> SetpointBatch:
         """Advance up to ``n`` cycles; the setpoints are those of as many :meth:`step` calls.
 
-        A CP block's cycles are evaluated together when at least :data:`BATCH_MIN_CYCLES` are
-        asked for: its feed steps one cycle at a time, then the path table and the IK run once
-        for all of them. Everything else goes cycle by cycle. Returns early, after the cycle,
-        when an I/O event fired or the interpolator is no longer :attr:`busy`, so that the
-        caller can act on it in that cycle. Never raises.
+        When at least :data:`BATCH_MIN_CYCLES` are asked for, a running block's cycles are
+        evaluated together: a CP block's feed steps one cycle at a time, then the path table
+        and the IK run once for all of them; a PTP's samples are read off its trajectory and
+        a dwell's held position repeated, up to the cycle that ends the block. Everything else
+        (a block's first and last cycle, pause, stop, override changes, jog) goes cycle by
+        cycle. Returns early, after the cycle, when an I/O event fired or the interpolator is
+        no longer :attr:`busy`, so that the caller can act on it in that cycle. Never raises.
         """
         pos = np.empty((n, 7))
         vel = np.empty((n, 7))
@@ -783,10 +785,16 @@ class Interpolator:
         k = 0
         while k < n:
             blk = self._active
-            if (n - k >= BATCH_MIN_CYCLES and isinstance(blk, _CpBlock) and blk.gen is not None
-                    and self.status in (InterpStatus.MOVING, InterpStatus.STOPPING)):
-                m = self._cp_run(blk, pos[k:], vel[k:], acc[k:], status[k:], seg[k:])
-            else:
+            m = 0
+            if n - k >= BATCH_MIN_CYCLES and self.status in (InterpStatus.MOVING,
+                                                             InterpStatus.STOPPING):
+                if isinstance(blk, _CpBlock) and blk.gen is not None:
+                    m = self._cp_run(blk, pos[k:], vel[k:], acc[k:], status[k:], seg[k:])
+                elif isinstance(blk, _PtpBlock):
+                    m = self._ptp_run(blk, pos[k:], vel[k:], acc[k:], status[k:], seg[k:])
+                elif isinstance(blk, _DwellBlock):
+                    m = self._dwell_run(blk, pos[k:], vel[k:], acc[k:], status[k:], seg[k:])
+            if not m:
                 sp = self.step()
                 pos[k], vel[k], acc[k] = sp.position, sp.velocity, sp.acceleration
                 status[k], seg[k] = sp.status, sp.segment
@@ -931,6 +939,66 @@ class Interpolator:
         self.q, self.qd, self.qdd = blk.traj.at_time(blk.t)
         self.status = InterpStatus.STOPPING if self._stopping else InterpStatus.MOVING
         return self._setpoint(blk.segment)
+
+    def _ptp_run(self, blk: _PtpBlock, pos: np.ndarray, vel: np.ndarray, acc: np.ndarray,
+                 status: np.ndarray, seg: np.ndarray) -> int:
+        """Cycles of :meth:`_step_ptp` that only read the planned trajectory (no hold, no
+        new plan, not its last cycle) into the rows, at once; returns how many (0: none)."""
+        traj = blk.traj
+        if (traj is None or blk.braking or self._paused or self._stopping
+                or self.override <= 0.0 or abs(self.override - blk.planned_override) > 1e-9):
+            return 0
+        dt = self.dt
+        end = traj.duration - 1e-9
+        t, clock = blk.t, self.time
+        times = []
+        for _ in range(pos.shape[0]):  # the same additions as step's, cycle after cycle
+            t_next = t + dt
+            if t_next >= end:
+                break
+            t = t_next
+            clock += dt
+            times.append(t)
+        m = len(times)
+        if not m:
+            return 0
+        q, qd, qdd = traj.sample(np.array(times))
+        pos[:m], vel[:m], acc[:m] = q, qd, qdd
+        blk.t, self.time = t, clock
+        self.q, self.qd, self.qdd = q[-1].copy(), qd[-1].copy(), qdd[-1].copy()
+        self.status = InterpStatus.MOVING
+        status[:m] = self.status
+        seg[:m] = blk.segment
+        return m
+
+    def _dwell_run(self, blk: _DwellBlock, pos: np.ndarray, vel: np.ndarray, acc: np.ndarray,
+                   status: np.ndarray, seg: np.ndarray) -> int:
+        """Cycles of :meth:`_step_dwell` before its last (not paused or stopping) into the
+        rows, at once; returns how many (0: none). Velocity and acceleration rows are 0."""
+        if self._stopping or self._paused or self.override <= 0.0:
+            return 0
+        dt = self.dt
+        end = blk.duration - 1e-12
+        t, clock = blk.t, self.time
+        m = 0
+        for _ in range(pos.shape[0]):
+            t_next = t + dt
+            if t_next >= end:
+                break
+            t = t_next
+            clock += dt
+            m += 1
+        if not m:
+            return 0
+        self._hold()
+        blk.t, self.time = t, clock
+        self.status = InterpStatus.MOVING
+        pos[:m] = self.q
+        vel[:m] = 0.0
+        acc[:m] = 0.0
+        status[:m] = self.status
+        seg[:m] = blk.segment
+        return m
 
     def _block_done(self) -> None:
         self._retire(queue=self._stopping and not np.any(self.qd))
