@@ -69,7 +69,7 @@ def test_usage_errors_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert capsys.readouterr().err
 
 
-def test_trace_analysis_finds_following_errors_and_violations() -> None:
+def test_trace_summary_finds_following_errors_and_violations() -> None:
     rec = TraceRecorder()
     q0 = np.array([0.6, 0.0, 1.0, 0.5, 0.0636, 0.0636, 0.0636])
     for k in range(400):
@@ -79,7 +79,7 @@ def test_trace_analysis_finds_following_errors_and_violations() -> None:
         ferr[2] = 1e-4 * np.sin(k / 50)
         rec.measured(cmd, np.zeros(3), np.zeros(7), ferr, np.full(7, 5))
         rec.add(np.array([k * 0.0005]), cmd[None])
-    out = simulate.analyse_trace(rec.to_csv(), DEFAULT_PARAMS)
+    out = rec.summary()
     assert out["samples"] == 400 and out["duration_s"] == pytest.approx(0.1995)
     assert out["limit_violations"] == 0
     assert out["max_following_error"]["th2_ferr_deg"] == pytest.approx(
@@ -90,7 +90,7 @@ def test_trace_analysis_finds_following_errors_and_violations() -> None:
         cmd[0] += 2.0 * k * 0.0005  # 2 m/s: over the 1.5 m/s of d1
         fast.measured(cmd, np.zeros(3), np.zeros(7), np.zeros(7), np.full(7, 5))
         fast.add(np.array([k * 0.0005]), cmd[None])
-    bad = simulate.analyse_trace(fast.to_csv(), DEFAULT_PARAMS)
+    bad = fast.summary()
     assert bad["limit_violations"] >= 1
     assert any(v["kind"] == "velocity" and v["axis"] == "d1" for v in bad["violations"])
 
@@ -138,8 +138,10 @@ def test_trace_x_commanded_is_the_forward_kinematics_of_every_row(tmp_path: Path
     # a recipe run's trace: rows dumped by the controller, the CSV made from them elsewhere
     raw = rec.dump_raw(tmp_path / "run.raw")
     assert raw.stat().st_size == 8200 * table.shape[1] * 8
-    csv = csv_from_raw(raw, tmp_path / "run.csv", DEFAULT_PARAMS)
+    summary = rec.summary()
+    csv, from_raw = csv_from_raw(raw, tmp_path / "run.csv", DEFAULT_PARAMS)
     assert csv.read_text(encoding="utf-8") == rec.to_csv() and not raw.exists()
+    assert from_raw == summary and summary["samples"] == 8200
 
 
 def test_taught_points_reach_the_simulated_cell(tmp_path: Path) -> None:

@@ -5,12 +5,13 @@ from __future__ import annotations
 import hashlib
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from agebot_core.params import DEFAULT_PARAMS
 from server.api.recipes import RecipeService
 from server.bus.config import load_cell_config
-from server.controller.trace import prune_run_traces
+from server.controller.trace import TraceRecorder, prune_run_traces
 from server.store import Store
 
 SHA = hashlib.sha256(b"recipe").hexdigest()
@@ -65,6 +66,38 @@ def test_the_service_forgets_the_deleted_traces_in_the_store(tmp_path: Path) -> 
     finally:
         service.close()
         store.close()
+
+
+@pytest.mark.parametrize("run_traces", [True, False])
+def test_a_run_trace_is_summed_up_in_the_worker_with_or_without_its_file(
+        tmp_path: Path, run_traces: bool) -> None:
+    rec = TraceRecorder(DEFAULT_PARAMS)
+    q0 = np.array([0.6, 0.0, 1.0, 0.5, 0.0636, 0.0636, 0.0636])
+    for k in range(300):
+        cmd = q0 + np.array([2.0, 0, 0, 0, 0, 0, 0]) * k * 0.0005  # d1 at 2 m/s: over 1.5
+        ferr = np.zeros(7)
+        ferr[4] = 2e-5 * (k % 7)
+        rec.measured(cmd, np.zeros(3), np.zeros(7), ferr, np.full(7, 5))
+        rec.add(np.array([k * 0.0005]), cmd[None])
+    service = RecipeService(Store(tmp_path / "data"), DEFAULT_PARAMS, load_cell_config(),
+                            lambda: None, lambda event: None, data_dir=tmp_path / "data",
+                            run_traces=run_traces)
+    try:
+        path, summary = service._save_trace(rec, service.trace_dir / "run-1.csv")
+    finally:
+        service.close()
+        service.store.close()
+    assert summary == rec.summary()
+    assert summary["samples"] == 300 and summary["duration_s"] == pytest.approx(0.1495)
+    assert summary["max_following_error"]["l1_ferr_mm"] == pytest.approx(0.12)
+    assert any(v["kind"] == "velocity" and v["axis"] == "d1" for v in summary["violations"])
+    assert summary["limit_violations"] == len(summary["violations"]) >= 1
+    if run_traces:
+        assert path == service.trace_dir / "run-1.csv"
+        assert path.read_text(encoding="utf-8") == rec.to_csv()
+    else:
+        assert path is None
+    assert _left(service.trace_dir) == ({"run-1.csv"} if run_traces else set())  # no .raw
 
 
 @pytest.mark.parametrize("bad", ["0", "-3", "x"])

@@ -115,8 +115,10 @@ class RecipeService:
     def __init__(self, store: Store, params: RobotParams, cell: Cell,
                  controller: Callable[[], Any], emit: Callable[[dict[str, Any]], None],
                  data_dir: Path | None = None, trace_keep_runs: int = TRACE_KEEP_RUNS,
-                 trace_budget_mb: float = TRACE_BUDGET_MB) -> None:
+                 trace_budget_mb: float = TRACE_BUDGET_MB, run_traces: bool = True) -> None:
         self.store = store
+        self.run_traces = run_traces
+        """Write each run's 2 kHz trace CSV (its summary is kept either way)."""
         self.trace_keep_runs = trace_keep_runs
         self.trace_budget_mb = trace_budget_mb
         self.p = params
@@ -272,16 +274,19 @@ class RecipeService:
         motion.done.wait()
         outcome = {"done": "completed", "aborted": "aborted"}.get(motion.outcome, "failed")
         trace_path = None
+        summary = None
         ctl = self.ctl
         if motion.meta.get("own_trace"):
             ctl.call(lambda: ctl.cmd_record(False))
             trace = ctl.last_trace
             if trace is not None:
-                trace_path = str(self._save_trace(trace, self.trace_dir / f"run-{run_id}.csv"))
+                path, summary = self._save_trace(trace, self.trace_dir / f"run-{run_id}.csv")
+                trace_path = None if path is None else str(path)
         self.store.finish_run(run_id, outcome, cycle_time_s=motion.ended - motion.started,  # type: ignore[arg-type]
                               trace_path=trace_path,
                               detail={"error": motion.error,
-                                      "chambers": motion.meta.get("chamber_times", {})})
+                                      "chambers": motion.meta.get("chamber_times", {}),
+                                      "trace": summary})
         if trace_path is not None:
             self._prune_traces()
         self._emit({"schema": "agebot.event/1", "t": time.time(), "kind": "recipe_done",
@@ -303,18 +308,22 @@ class RecipeService:
                      ", ".join(map(str, sorted(deleted))), self.trace_keep_runs,
                      self.trace_budget_mb)
 
-    def _save_trace(self, trace: TraceRecorder, path: Path) -> Path:
-        """Write a run's trace CSV: the rows are dumped here (GIL released), the CSV is made in
-        the worker process; in this process if the worker is gone."""
+    def _save_trace(self, trace: TraceRecorder, path: Path
+                    ) -> tuple[Path | None, dict[str, Any]]:
+        """Write a run's trace CSV (unless :attr:`run_traces` is off: then no path) and sum it
+        up (:func:`trace_summary`): the rows are dumped here (GIL released), the CSV and the
+        summary are made in the worker process; in this process if the worker is gone."""
+        csv_path = path if self.run_traces else None
         raw = trace.dump_raw(path.with_suffix(".raw"))
         try:
-            return Path(self._pool.submit(csv_from_raw, raw, path, trace.params).result(
-                timeout=CHECK_TIMEOUT_S))
+            written, summary = self._pool.submit(csv_from_raw, raw, csv_path,
+                                                 trace.params).result(timeout=CHECK_TIMEOUT_S)
+            return written, summary
         except (BrokenProcessPool, RuntimeError, FutureTimeout) as exc:
-            log.warning("trace of %s written in the controller's process: worker %s",
+            log.warning("trace of %s summed up in the controller's process: worker %s",
                         path.name, type(exc).__name__)
             raw.unlink(missing_ok=True)
-            return trace.save(path)
+            return (None if csv_path is None else trace.save(csv_path)), trace.summary()
 
     def v_step(self, payload: dict[str, Any]) -> dict[str, Any]:
         with self._lock:

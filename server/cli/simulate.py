@@ -8,11 +8,13 @@
    ``agebot drive --virtual-time`` processes started at the recipe's start joints; with
    ``--inproc-drives`` the seven drive models run inside the controller's process instead
    (``agebot controller --inproc-drives``: the same drive code, called directly, no drive bus).
-3. Through the Python client (``server/client.py``): take control, enable, record the trace
-   (``trace/record``), upload and run the recipe, wait for its end (a progress bar on stderr),
-   stop recording, fetch the 2 kHz trace.
-4. ``--trace out.csv``: the trace; ``--report out.json``: cycle time in total and per chamber,
-   max following error per axis, limit violations of the commanded samples, wall time and
+3. Through the Python client (``server/client.py``): take control, enable, upload and run the
+   recipe, wait for its end (a progress bar on stderr). The run records its own 2 kHz trace
+   and sums it up in its record (``recipes/runs``, ``detail.trace``); the report takes the
+   following errors and limit violations from there.
+4. ``--trace out.csv``: the run's trace file (without it the controller writes none:
+   ``--no-run-traces``); ``--report out.json``: cycle time in total and per chamber, max
+   following error per axis, limit violations of the commanded samples, wall time and
    real-time factor (simulated time / wall time).
 
 Exit status: 0 when the run ends cleanly with no limit violation, 1 when the check refuses the
@@ -23,9 +25,8 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import csv
-import io
 import json
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -38,9 +39,8 @@ from typing import Any
 
 import numpy as np
 
-from agebot_core.checks.limits import check_trajectory
 from agebot_core.checks.preflight import CheckReport
-from agebot_core.params import AXIS_NAMES, ROTARY_AXES, RobotParams
+from agebot_core.params import AXIS_NAMES, ROTARY_AXES
 from agebot_core.recipe import RecipeError
 from agebot_core.recipe.compiler import DEFAULT_START
 from server.bus.zenoh_session import free_port
@@ -55,7 +55,6 @@ from server.cli.recipe_cmd import (
 )
 from server.recipes import load_recipe_file
 
-DT = 0.0005
 ROBOT_ID = "agebot1"
 
 
@@ -105,6 +104,8 @@ class Cell:
         hold_cpu_wakeup_latency()  # lockstep round trips wake threads all the time
         self.router = open_session("router", listen=[self.endpoint])
         extra = ["--data-dir", str(self.data_dir)]
+        if not self.args.trace:  # the scratch data dir goes with the cell: no 2 kHz CSV
+            extra.append("--no-run-traces")
         if self.args.cell:
             extra += ["--cell", self.args.cell]
         if self.args.inproc_drives:
@@ -182,29 +183,6 @@ class Progress:
 
 
 
-def analyse_trace(csv_text: str, params: RobotParams) -> dict[str, Any]:
-    """Duration, max following error per axis and limit violations of a controller trace."""
-    rows = list(csv.reader(io.StringIO(csv_text)))
-    if len(rows) < 2:
-        return {"samples": 0, "duration_s": 0.0, "max_following_error": {},
-                "limit_violations": 0, "violations": []}
-    header, data = rows[0], np.array(rows[1:], dtype=float)
-    col = {name: i for i, name in enumerate(header)}
-    cmd_cols = [col[c] for c in header if "_cmd_" in c][:7]
-    cmd = data[:, cmd_cols]
-    scale = np.array([180.0 / np.pi if r else 1000.0 for r in ROTARY_AXES])
-    cmd_si = cmd / scale
-    violations = check_trajectory(cmd_si, DT, params)
-    ferr = {}
-    for axis in AXIS_NAMES:
-        name = next(c for c in header if c.startswith(f"{axis}_ferr_"))
-        ferr[name] = float(np.max(np.abs(data[:, col[name]])))
-    t = data[:, col["t_s"]]
-    return {"samples": int(data.shape[0]), "duration_s": float(t[-1] - t[0]),
-            "max_following_error": ferr, "limit_violations": len(violations),
-            "violations": [v.as_dict() for v in violations]}
-
-
 @contextlib.contextmanager
 def _scratch_dir() -> Iterator[Path]:
     with tempfile.TemporaryDirectory(prefix="agebot-sim-") as d:
@@ -233,7 +211,7 @@ def _store_points(data_dir: Path, points: dict[str, dict[str, Any]]) -> None:
         store.close()
 
 
-def simulate(args: argparse.Namespace, checking: Future[CheckReport], params: RobotParams,
+def simulate(args: argparse.Namespace, checking: Future[CheckReport],
              points: dict[str, dict[str, Any]], start: list[float] | None) -> dict[str, Any]:
     """Run the recipe through the stack once ``checking`` (its pre-flight check, which runs
     meanwhile: the cell starts and checks the upload in its own process) has passed; returns
@@ -242,7 +220,6 @@ def simulate(args: argparse.Namespace, checking: Future[CheckReport], params: Ro
     Args:
         args: the command line.
         checking: the pre-flight check, running.
-        params: robot parameters of ``--config``.
         points: taught points of ``--points`` and ``--data-dir``.
         start: start joints of ``--start`` [m, rad]; the parked pose when None.
 
@@ -270,10 +247,16 @@ def simulate(args: argparse.Namespace, checking: Future[CheckReport], params: Ro
                 wall0 = time.monotonic()
                 result = robot.run_recipe(name, wait=True, timeout=args.timeout)
                 wall_end = time.monotonic()
-                # the run records its own 2 kHz trace into the cell's data dir (ours): read it
-                # there, not through trace/last (a minute of trace is ~100 MB of CSV)
+                # the run records its own 2 kHz trace into the cell's data dir (ours) and sums
+                # it up in its record: the file is copied from there, not read (a minute of
+                # trace is ~100 MB of CSV, seconds to parse)
                 run = next(r for r in robot.recipe_runs() if r["id"] == result.get("run"))
-                csv_text = Path(run["trace_path"]).read_text(encoding="utf-8")
+                trace = (run.get("detail") or {}).get("trace")
+                if not trace or (args.trace and not run.get("trace_path")):
+                    raise RuntimeError(f"run {run['id']} has no trace record (outcome "
+                                       f"{run.get('outcome')!r})")
+                if args.trace:
+                    shutil.copyfile(run["trace_path"], args.trace)
                 sub.close()
             finally:
                 robot.close()
@@ -286,11 +269,8 @@ def simulate(args: argparse.Namespace, checking: Future[CheckReport], params: Ro
     wall = ended - started
     planning = started - wall0
     recording = wall_end - ended
-    trace = analyse_trace(csv_text, params)
     sim_time = float(result.get("cycle_time_s") or result.get("duration_s")
                      or trace["duration_s"])
-    if args.trace:
-        Path(args.trace).write_text(csv_text, encoding="utf-8")
     span = (progress.virtual_span[1] - progress.virtual_span[0] if progress.virtual_span
             else sim_time)
     # the controller counts each chamber's cycles (the 20 Hz state stream is a second of
@@ -349,7 +329,7 @@ def main(argv: list[str]) -> int:
         if not Path(args.recipe).is_file():
             raise UsageError(f"agebot simulate: {args.recipe}: no such file")
         # what is wrong with the command line or the recipe's YAML: before any process
-        params, _ = load_configs(args.config, args.cell)
+        load_configs(args.config, args.cell)
         points = load_points(args.points, args.data_dir)
         start = parse_start(args.start)
         load_recipe_file(args.recipe)
@@ -364,7 +344,7 @@ def main(argv: list[str]) -> int:
     with ThreadPoolExecutor(1, thread_name_prefix="agebot-check") as pool:
         checking = pool.submit(run_check, args)
         try:
-            report = simulate(args, checking, params, points, start)
+            report = simulate(args, checking, points, start)
         except Refused as refused:
             print(refused.report.text())
             print("agebot simulate: the check refuses the recipe; nothing was run")

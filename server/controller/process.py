@@ -49,6 +49,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--virtual-time", action="store_true")
     parser.add_argument("--secure", default=None)
     add_trace_arguments(parser)
+    parser.add_argument("--no-run-traces", action="store_true",
+                        help="keep no 2 kHz trace file of recipe runs, only each run's trace "
+                        "summary in its record (agebot simulate without --trace)")
     parser.add_argument("--inproc-drives", action="store_true",
                         help="virtual time only: the seven drive models in this process, "
                         "called directly instead of over the Zenoh drive bus")
@@ -114,7 +117,8 @@ class ControllerProcess:
         return RecipeService(self.store, params, cell, lambda: self.controller,
                              self.publish_event, data_dir=Path(self.args.data_dir),
                              trace_keep_runs=self.args.trace_keep_runs,
-                             trace_budget_mb=self.args.trace_budget_mb)
+                             trace_budget_mb=self.args.trace_budget_mb,
+                             run_traces=not self.args.no_run_traces)
 
     def publish_event(self, event: dict[str, Any]) -> None:
         """Publish one event (thread-safe)."""

@@ -9,10 +9,12 @@ import re
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import TextIO
+from typing import Any, TextIO
 
 import numpy as np
 
+from agebot_core.checks.limits import check_trajectory
+from agebot_core.checks.preflight import DT
 from agebot_core.kinematics import pm_forward_codes
 from agebot_core.kinematics._xp import ARRAY
 from agebot_core.kinematics.sm import sm_forward_xp
@@ -163,6 +165,10 @@ class TraceRecorder:
             parts.append(self._blocks[b][lo:hi])
         return np.concatenate(parts)
 
+    def summary(self) -> dict[str, Any]:
+        """:func:`trace_summary` of the rows recorded so far."""
+        return trace_summary(self._raw(), self.params)
+
     def as_array(self) -> np.ndarray:
         """Rows in display units (mm, deg), shape (n, columns)."""
         return _to_display(_with_x_cmd(self._raw(), self.params))
@@ -204,17 +210,43 @@ class TraceRecorder:
         return path
 
 
-def csv_from_raw(raw_path: Path | str, csv_path: Path | str,
-                 params: RobotParams = DEFAULT_PARAMS) -> Path:
-    """Write the CSV of a :meth:`TraceRecorder.dump_raw` file to ``csv_path`` and delete the
-    raw file (runs in the recipe worker process)."""
-    raw_path, csv_path = Path(raw_path), Path(csv_path)
+def trace_summary(rows: np.ndarray, params: RobotParams = DEFAULT_PARAMS) -> dict[str, Any]:
+    """What a run's trace says in a few numbers, from its SI rows (the recorder's layout).
+
+    Returns:
+        ``samples``; ``duration_s`` (first to last row [s]); ``max_following_error``: the
+        largest |following error| of each axis, keyed by its CSV column (``th2_ferr_deg``),
+        in mm or deg; ``limit_violations`` and ``violations``: what
+        :func:`~agebot_core.checks.limits.check_trajectory` finds in the commanded joints
+        (one entry per kind and axis).
+    """
+    columns = trace_columns()
+    if rows.shape[0] < 1:
+        return {"samples": 0, "duration_s": 0.0, "max_following_error": {},
+                "limit_violations": 0, "violations": []}
+    peak = np.max(np.abs(joints_to_display(rows[:, 29:36])), axis=0)
+    violations = check_trajectory(rows[:, 1:8], DT, params)
+    return {"samples": int(rows.shape[0]), "duration_s": float(rows[-1, 0] - rows[0, 0]),
+            "max_following_error": {columns[29 + i]: float(v) for i, v in enumerate(peak)},
+            "limit_violations": len(violations),
+            "violations": [v.as_dict() for v in violations]}
+
+
+def csv_from_raw(raw_path: Path | str, csv_path: Path | str | None,
+                 params: RobotParams = DEFAULT_PARAMS) -> tuple[Path | None, dict[str, Any]]:
+    """Write the CSV of a :meth:`TraceRecorder.dump_raw` file to ``csv_path`` (none when it
+    is None) and delete the raw file (runs in the recipe worker process); returns the path
+    and the :func:`trace_summary` of the rows."""
+    raw_path = Path(raw_path)
     rows = np.fromfile(raw_path, dtype=np.float64).reshape(-1, len(trace_columns()))
-    csv_path.parent.mkdir(parents=True, exist_ok=True)
-    with csv_path.open("w", encoding="utf-8") as f:
-        _write_rows(f, lambda start, stop: rows[start:stop].copy(), rows.shape[0], params)
+    summary = trace_summary(rows, params)
+    if csv_path is not None:
+        csv_path = Path(csv_path)
+        csv_path.parent.mkdir(parents=True, exist_ok=True)
+        with csv_path.open("w", encoding="utf-8") as f:
+            _write_rows(f, lambda start, stop: rows[start:stop].copy(), rows.shape[0], params)
     raw_path.unlink()
-    return csv_path
+    return csv_path, summary
 
 
 def _write_rows(out: TextIO, raw: Callable[[int, int], np.ndarray], count: int,
