@@ -1,14 +1,22 @@
-"""The feed tables' range minimum (``RangeMin``): every range, short, long and to the end."""
+"""The feed tables: their range minimum (``RangeMin``: every range, short, long and to the
+end) and their speed limit U(s) (closed form and bisection)."""
 
 from __future__ import annotations
 
+import math
 import pickle
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agebot_core.planning.feedrate import RangeMin
+from agebot_core.kinematics import elbow_of, inverse_kinematics
+from agebot_core.params import DEFAULT_PARAMS
+from agebot_core.planning import feedrate
+from agebot_core.planning.blend import CompositePath
+from agebot_core.planning.feedrate import RangeMin, build_table, cubic_root
+from agebot_core.planning.paths import nurbs_path
 
 
 @settings(max_examples=60, deadline=None)
@@ -37,3 +45,38 @@ def test_range_min_keeps_about_seven_floats_a_value() -> None:
     assert floats <= 7.5 * 55_000
     exhaustive = RangeMin(np.arange(100.0)[::-1])
     assert all(exhaustive.query1(a, b) == 99.0 - b for a in range(100) for b in range(a, 100))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.one_of(st.just(0.0), st.floats(1e-90, 1e6)),
+       st.one_of(st.just(0.0), st.floats(1e-100, 1e9)))
+def test_cubic_root_solves_its_cubic(p3: float, q: float) -> None:
+    x = float(cubic_root(np.array(p3), np.array(q)))
+    assert x >= 0.0
+    assert abs(x**3 + 3.0 * p3 * x - q) <= 1e-12 * max(q, x**3, 3.0 * p3 * x, 1e-300)
+
+
+def _nurbs_block() -> CompositePath:
+    """The benchmark's tight 3D NURBS (``bench/planning.py``) at 1 m/s."""
+    x0 = np.array([-1.2, 0.8, 2.0, math.pi / 2, 0.0, 0.0, 0.0])
+    pts = np.array([(-1.1, 0.95, 2.15), (-0.9, 0.85, 2.2), (-1.05, 0.7, 2.35),
+                    (-1.25, 0.9, 2.4), (-1.1, 1.05, 2.6), (-0.9, 0.9, 2.55), (-1.0, 0.75, 2.8)])
+    piece = nurbs_path(x0, pts, np.array([1, 1.5, 1, 2, 1, 1.5, 1.0]), degree=3,
+                       end_orientation=np.array([math.pi / 2, 0.1, 0.1, -0.2]))
+    return CompositePath([piece], [], [0], [1.0])
+
+
+def test_the_speed_limit_in_closed_form_is_the_bisections(monkeypatch: pytest.MonkeyPatch
+                                                          ) -> None:
+    """U(s) comes in closed form and is checked against the limits it stands for; where the
+    check fails, a bisection finds it. With the closed form broken (infinite roots: every
+    node fails where the jerk binds) the bisection gives the same U within 1e-8."""
+    path = _nurbs_block()
+    elbow = elbow_of(inverse_kinematics(np.array([-1.2, 0.8, 2.0, math.pi / 2, 0, 0, 0])))
+    closed = build_table(path, DEFAULT_PARAMS, elbow)
+    monkeypatch.setattr(feedrate, "cubic_root", lambda p3, q: np.full(np.shape(q), np.inf))
+    bisected = build_table(path, DEFAULT_PARAMS, elbow)
+    assert closed.vel_lim.shape == bisected.vel_lim.shape
+    assert np.abs(closed.vel_lim / bisected.vel_lim - 1.0).max() <= 1e-8
+    # the curvature holds the speed under the programmed 1 m/s (the limits bind)
+    assert closed.vel_lim.min() < 0.6 * closed.vel_lim.max()

@@ -12,7 +12,9 @@ the plan gives the path speed-dependent limits:
 - ``vel_lim`` U(s): the highest speed at which every coordinate keeps its velocity limit and
   still leaves the path a ``reserve`` share of its acceleration and jerk at rest (to speed up,
   brake and follow the curvature there), plus the programmed TCP speed, the TCP normal
-  acceleration and the turning rate. By bisection per node, as the room only shrinks with v;
+  acceleration and the turning rate. In closed form per node (each coordinate's limits are a
+  square root and two cubics in v: :func:`cubic_root`), checked against the limits it stands
+  for, by bisection where that check fails;
 - speed levels ``level_speed`` w_l (fractions of the highest U): per level, A_l(s) and
   J_l(s), the path acceleration and jerk every coordinate allows at every speed up to
   ``min(w_l, U(s))`` (``|y''| w^2 + |y'| A <= a_max``, ``|y'''| w^3 + 3 |y''| w A + |y'| J <=
@@ -288,6 +290,13 @@ class GeometricPath:
 _BIG = 1e9
 
 
+def cubic_root(p3: np.ndarray | float, q: np.ndarray | float) -> np.ndarray:
+    """The real root of ``x^3 + 3 p3 x = q`` for ``p3, q >= 0``, elementwise: Cardano's,
+    written as ``q / (u^2 + p3 + p3^2 / u^2)`` (free of cancellation)."""
+    u2 = np.cbrt(0.5 * q + np.sqrt(0.25 * q * q + p3 * p3 * p3)) ** 2
+    return q / np.maximum(u2 + p3 + p3 * p3 / np.maximum(u2, 1e-300), 1e-300)
+
+
 def speed_for_distance(d: np.ndarray | float, w: np.ndarray | float,
                        a_max: np.ndarray | float, j_max: np.ndarray | float) -> np.ndarray:
     """Highest speed [m/s] from which a jerk-limited brake reaches ``w`` within ``d`` [m].
@@ -298,12 +307,8 @@ def speed_for_distance(d: np.ndarray | float, w: np.ndarray | float,
     """
     d = np.maximum(np.asarray(d, dtype=float), 0.0)
     w = np.maximum(np.asarray(w, dtype=float), 0.0)
-    # short brake: x^3 + 2 w x = d sqrt(J) with x = sqrt(dv); Cardano's real root, written as
-    # q / (u^2 + p/3 + (p/3)^2 / u^2) (free of cancellation)
-    q = d * np.sqrt(j_max)
-    p3 = (2.0 / 3.0) * w
-    u2 = np.cbrt(0.5 * q + np.sqrt(0.25 * q * q + p3 * p3 * p3)) ** 2
-    x = q / np.maximum(u2 + p3 + p3 * p3 / np.maximum(u2, 1e-300), 1e-300)
+    # short brake: x^3 + 2 w x = d sqrt(J) with x = sqrt(dv)
+    x = cubic_root((2.0 / 3.0) * w, d * np.sqrt(j_max))
     dv_short = x * x
     a2 = 0.5 / a_max
     b2 = w / a_max + 0.5 * a_max / j_max
@@ -807,20 +812,40 @@ def build_table(path: GeometricPath, p: RobotParams = DEFAULT_PARAMS, elbow: int
         return np.minimum.reduce([y, np.r_[y[1:], y[-1]], np.r_[y[0], y[:-1]],
                                   np.r_[y[2:], y[-2:]], np.r_[y[:2], y[:-2]]])
 
+    def highest_speed(need: np.ndarray, j_keep: np.ndarray) -> np.ndarray:
+        # the w at which acc_at(w, j_keep) falls to ``need`` (< a_top), in closed form: per
+        # coordinate |y2| w^2 <= a_max - need |y1|, and |y3| w^3 + 3 need |y2| w <= j_max -
+        # |y1| j_keep and <= j_max - need |y1| / ramp_time (the cubics' real roots); a hair
+        # under the lowest, not above u_base
+        need_a = np.where(a1 > tiny, need[:, None], 0.0) * a1
+        w_a = np.sqrt(np.maximum(am[None, :] - need_a, 0.0) / np.maximum(a2, 1e-300))
+        cubic = np.maximum(a3, 1e-30)
+        p3 = need[:, None] * a2 / cubic
+        w_j = cubic_root(p3, np.maximum(jm[None, :] - a1 * j_keep[:, None], 0.0) / cubic)
+        w_r = cubic_root(p3, np.maximum(jm[None, :] - need[:, None] * a1
+                                        / ramp_time[:, None], 0.0) / cubic)
+        w = np.minimum.reduce([w_a, w_j, w_r]).min(axis=1)
+        return np.minimum(w * (1.0 - 1e-9), u_base)
+
     def limits(reserve: float) -> tuple[float, tuple[np.ndarray, list[Level], np.ndarray]]:
         # U: the highest speed at which the path keeps ``reserve`` of its acceleration and jerk
-        # at rest (a_top, j_top) to speed up, brake and follow the curvature; by bisection, as
-        # the room only shrinks with the speed
+        # at rest (a_top, j_top) to speed up, brake and follow the curvature (the room only
+        # shrinks with the speed): in closed form and checked; by bisection where the check
+        # fails (never seen)
         j_keep = reserve * j_top
-        lo = np.zeros(n + 1)
-        hi = u_base.copy()
-        ok = acc_at(hi, j_keep) >= reserve * a_top
-        lo[ok] = hi[ok]
-        for _ in range(36):
-            mid = 0.5 * (lo + hi)
-            good = acc_at(mid, j_keep) >= reserve * a_top
-            lo = np.where(good, mid, lo)
-            hi = np.where(good, hi, mid)
+        need = reserve * a_top
+        lo = highest_speed(need, j_keep)
+        failed = acc_at(lo, j_keep) < need
+        if failed.any():
+            lo[failed] = 0.0
+            hi = u_base.copy()
+            ok = failed & (acc_at(hi, j_keep) >= need)
+            lo[ok] = hi[ok]
+            for _ in range(36):
+                mid = np.where(failed, 0.5 * (lo + hi), lo)
+                good = acc_at(mid, j_keep) >= need
+                lo = np.where(good, mid, lo)
+                hi = np.where(good, hi, mid)
         u = np.maximum(hold(lo), 1e-4)
         u_top = float(u.max())
         levels: list[Level] = []
