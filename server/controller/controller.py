@@ -95,6 +95,13 @@ alarm ``controller_overload`` and error stop. The drives bridge a missing sample
 the last one, which a moving axis cannot do for long without leaving its path."""
 VIRTUAL_TIMEOUT_S = 2.0
 """Virtual time: a drive that does not answer a frame within this wall time is lost [s]."""
+START_WAIT_S = 2.0
+"""Real time: how long the start waits for every drive's first actual before it streams the
+home position anyway [s]."""
+VIRTUAL_START_WAIT_S = 30.0
+"""Virtual time: the same wait [s]. Time stands still meanwhile, and a drive process that
+takes seconds to start on a loaded host (two of seven did, once, in a full test run) would
+otherwise miss the first frame and be lost for good."""
 ENABLE_TIMEOUT_S = 3.0
 """Each step of the enable sequence must be reached within this time [s]."""
 STATE_DECIMALS = 6
@@ -339,12 +346,13 @@ class Controller:
     # -- the loop ---------------------------------------------------------------------------
     def _initial_sync(self) -> None:
         """Take the commanded position from the drives' actuals once they answer."""
-        if self.link.wait_until(lambda links: all(lk.actual is not None for lk in links), 2.0):
+        wait = VIRTUAL_START_WAIT_S if self.virtual_time else START_WAIT_S
+        if self.link.wait_until(lambda links: all(lk.actual is not None for lk in links), wait):
             self.cmd = np.array([lk.actual.position for lk in self.link.links])  # type: ignore[union-attr]
         else:
             silent = [lk.axis for lk in self.link.links if lk.actual is None]
-            log.warning("no actual from %s within 2 s of the start: the command is home until "
-                        "the drives report", " ".join(silent))
+            log.warning("no actual from %s within %g s of the start: the command is home "
+                        "until the drives report", " ".join(silent), wait)
             self.cmd = np.array(self.p.home)
         # the measured joints too, before the first cycle's follow-up copies them into the
         # command (left at zeros, they went out as the first 12 ms of setpoints: a drive
