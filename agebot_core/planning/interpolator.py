@@ -940,6 +940,22 @@ class Interpolator:
         self.status = InterpStatus.STOPPING if self._stopping else InterpStatus.MOVING
         return self._setpoint(blk.segment)
 
+    def _clock_before(self, t: float, end: float, most: int) -> list[float]:
+        """A block's times after each of up to ``most`` cycles from its time ``t``, while
+        they stay under ``end`` [s] (``t + dt`` a cycle, the same additions as :meth:`step`'s);
+        :attr:`time` advances by as many cycles."""
+        dt = self.dt
+        clock = self.time
+        times = []
+        for _ in range(most):
+            t += dt
+            if t >= end:
+                break
+            clock += dt
+            times.append(t)
+        self.time = clock
+        return times
+
     def _ptp_run(self, blk: _PtpBlock, pos: np.ndarray, vel: np.ndarray, acc: np.ndarray,
                  status: np.ndarray, seg: np.ndarray) -> int:
         """Cycles of :meth:`_step_ptp` that only read the planned trajectory (no hold, no
@@ -948,23 +964,13 @@ class Interpolator:
         if (traj is None or blk.braking or self._paused or self._stopping
                 or self.override <= 0.0 or abs(self.override - blk.planned_override) > 1e-9):
             return 0
-        dt = self.dt
-        end = traj.duration - 1e-9
-        t, clock = blk.t, self.time
-        times = []
-        for _ in range(pos.shape[0]):  # the same additions as step's, cycle after cycle
-            t_next = t + dt
-            if t_next >= end:
-                break
-            t = t_next
-            clock += dt
-            times.append(t)
+        times = self._clock_before(blk.t, traj.duration - 1e-9, pos.shape[0])
         m = len(times)
         if not m:
             return 0
         q, qd, qdd = traj.sample(np.array(times))
         pos[:m], vel[:m], acc[:m] = q, qd, qdd
-        blk.t, self.time = t, clock
+        blk.t = times[-1]
         self.q, self.qd, self.qdd = q[-1].copy(), qd[-1].copy(), qdd[-1].copy()
         self.status = InterpStatus.MOVING
         status[:m] = self.status
@@ -977,21 +983,12 @@ class Interpolator:
         rows, at once; returns how many (0: none). Velocity and acceleration rows are 0."""
         if self._stopping or self._paused or self.override <= 0.0:
             return 0
-        dt = self.dt
-        end = blk.duration - 1e-12
-        t, clock = blk.t, self.time
-        m = 0
-        for _ in range(pos.shape[0]):
-            t_next = t + dt
-            if t_next >= end:
-                break
-            t = t_next
-            clock += dt
-            m += 1
+        times = self._clock_before(blk.t, blk.duration - 1e-12, pos.shape[0])
+        m = len(times)
         if not m:
             return 0
         self._hold()
-        blk.t, self.time = t, clock
+        blk.t = times[-1]
         self.status = InterpStatus.MOVING
         pos[:m] = self.q
         vel[:m] = 0.0

@@ -316,9 +316,8 @@ class RecipeService:
         csv_path = path if self.run_traces else None
         raw = trace.dump_raw(path.with_suffix(".raw"))
         try:
-            written, summary = self._pool.submit(csv_from_raw, raw, csv_path,
-                                                 trace.params).result(timeout=CHECK_TIMEOUT_S)
-            return written, summary
+            return self._pool.submit(csv_from_raw, raw, csv_path, trace.params).result(
+                timeout=CHECK_TIMEOUT_S)
         except (BrokenProcessPool, RuntimeError, FutureTimeout) as exc:
             log.warning("trace of %s summed up in the controller's process: worker %s",
                         path.name, type(exc).__name__)
