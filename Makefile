@@ -10,12 +10,14 @@ $(VENV)/.installed: pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -c constraints.txt -e .
+	$(PY) -c "from agebot_core.planning import warm_up_feed_cycle; warm_up_feed_cycle()"
 	touch $@
 
 $(VENV)/.installed-test: pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -c constraints.txt -e '.[test,bench]'
+	$(PY) -c "from agebot_core.planning import warm_up_feed_cycle; warm_up_feed_cycle()"
 	touch $(VENV)/.installed $@
 
 # Debian's chromium for the browser tests, installed only when they exist.

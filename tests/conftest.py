@@ -36,3 +36,22 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[Any]
                 report.sections.append((f"agebot serve log ({name})", value.log()))
             except OSError as exc:
                 report.sections.append((f"agebot serve log ({name})", f"unreadable: {exc}"))
+
+
+@pytest.fixture
+def broken_envelope(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every path table the interpolator plans in the test gets a brake envelope B = 0 (a
+    planner defect, on purpose): no feed step is ever safe, the feed stalls."""
+    import dataclasses
+
+    import numpy as np
+
+    from agebot_core.planning import interpolator
+
+    real = interpolator.build_table
+
+    def broken(*args: Any, **kwargs: Any) -> Any:
+        table = real(*args, **kwargs)
+        return dataclasses.replace(table, brake=np.zeros_like(table.brake))
+
+    monkeypatch.setattr(interpolator, "build_table", broken)

@@ -418,11 +418,11 @@ def test_sample_program_runs_a_recipe_like_sequence() -> None:
     assert samples.t[-1] > 1.0
 
 
-def test_a_stalling_feed_is_reported_not_run_forever(monkeypatch: pytest.MonkeyPatch) -> None:
-    from agebot_core.planning.feedrate import STALL_TIME, FeedrateGenerator
+def test_a_stalling_feed_is_reported_not_run_forever(broken_envelope: None) -> None:
+    """A planner defect on purpose (B = 0 everywhere: no step is ever safe, the feed cannot
+    get going) is reported as a stall of the segment, not run forever."""
+    from agebot_core.planning.feedrate import STALL_TIME
 
-    # a broken envelope check: no step is ever safe, so the feed cannot get going
-    monkeypatch.setattr(FeedrateGenerator, "_safe", lambda *args: False)
     end = X0 + np.array([0.0, 0.0, 0.2, 0, 0, 0, 0])
     ip = _start()
     ip.load([Lin(tuple(end), speed=0.5)])

@@ -163,10 +163,9 @@ def test_step_many_stops_after_the_cycle_that_fires_an_event() -> None:
     assert len(fired) == 2
 
 
-def test_step_many_reports_a_failure_as_step_does(monkeypatch: pytest.MonkeyPatch) -> None:
-    from agebot_core.planning.feedrate import STALL_TIME, FeedrateGenerator
+def test_step_many_reports_a_failure_as_step_does(broken_envelope: None) -> None:
+    from agebot_core.planning.feedrate import STALL_TIME
 
-    monkeypatch.setattr(FeedrateGenerator, "_safe", lambda *args: False)
     end = X0 + np.array([0.0, 0.0, 0.2, 0, 0, 0, 0])
     results = []
     for batch in (None, random.Random(1)):

@@ -96,46 +96,49 @@ def _feed_pair(program: list) -> tuple[FeedrateGenerator, FeedrateGenerator, flo
     return FeedrateGenerator(blk.table, DT), FeedrateGenerator(blk.table, DT), blk.table.length
 
 
-def test_cruise_runs_the_very_cycles_that_step_runs() -> None:
-    """A long line at 0.3 m/s, cycle by cycle and with cruise() wherever it runs: the same
-    states bit for bit, also across an override change; most cycles are cruise cycles."""
+def test_run_gives_the_very_cycles_that_step_gives() -> None:
+    """A long line at 0.3 m/s, cycle by cycle and in runs of 1-300 cycles: the same states
+    bit for bit, across an override change, a hold at override 0 and the landing on the
+    end."""
     plain, fast, _ = _feed_pair([Lin((-0.2, 0.85, 2.5, math.pi / 2, 0.0, 0.0, 0.0),
                                      speed=0.3)])
-    cruised = cycles = 0
+    rng = np.random.default_rng(7)
+    cycles = 0
     while fast.status != FeedStatus.DONE:
-        if cycles >= 3000 and fast.override == 1.0:
-            plain.override = fast.override = 0.55
-        run = fast.cruise(240)
-        if run.size:
-            for s in run:
-                plain.step()
-                assert plain.s == s and plain.v == fast.v and plain.a == 0.0
-            cruised += run.size
-            cycles += run.size
-        else:
-            assert plain.step() == fast.step()
-            cycles += 1
-        assert (plain.s, plain.v, plain.a, plain.status) == (fast.s, fast.v, fast.a,
-                                                            fast.status)
-    assert plain.status == FeedStatus.DONE and cycles > 5000
-    assert cruised > 0.6 * cycles
+        if cycles >= 3000:
+            plain.override = fast.override = 0.55 if cycles < 6000 else (
+                0.0 if cycles < 8000 else 1.0)
+        out = np.empty((3, int(rng.integers(1, 300))))
+        m = fast.run(out[0], out[1], out[2])
+        assert m >= 1
+        for k in range(m):
+            plain.step()
+            assert (plain.s, plain.v, plain.a) == tuple(out[:, k])
+        assert (plain.s, plain.v, plain.a, plain.status, plain.jerk) == (
+            fast.s, fast.v, fast.a, fast.status, fast.jerk)
+        # a run ends early only on a cycle that leaves the feed held or done
+        assert m == out.shape[1] or fast.status != FeedStatus.MOVING
+        cycles += m
+        if fast.status == FeedStatus.HOLD:
+            assert fast.override == 0.0 and fast.v == 0.0
+            plain.override = fast.override = 1.0
+            cycles = max(cycles, 8000)
+    assert plain.status == FeedStatus.DONE and cycles > 8000
 
 
-def test_cruise_runs_nothing_while_the_feed_changes_and_stops_short_of_a_mark() -> None:
+def test_run_stops_after_the_cycle_that_passes_a_mark() -> None:
     gen, _, length = _feed_pair([Lin((-0.2, 0.85, 2.5, math.pi / 2, 0.0, 0.0, 0.0),
                                      speed=0.3)])
-    gen.step()
-    assert gen.a > 0.0 and gen.cruise(240).size == 0  # accelerating
-    while gen.cruise(1).size == 0:
-        gen.step()
+    out = np.empty((3, 240))
+    gen.run(out[0], out[1], out[2])
     mark = gen.s + 0.01
-    run = gen.cruise(240, mark)
-    assert 0 < run.size < 240 and run[-1] < mark <= run[-1] + 2 * gen.v * DT
+    m = gen.run(out[0], out[1], out[2], mark)
+    assert 0 < m < 240 and out[0, m - 2] < mark <= out[0, m - 1] == gen.s
     gen.stopping = True
-    assert gen.cruise(240).size == 0
     while gen.status == FeedStatus.MOVING:
-        gen.step()
-    assert gen.status == FeedStatus.HOLD and gen.s < length
+        gen.run(out[0], out[1], out[2])
+    assert gen.status == FeedStatus.HOLD and gen.s < length and gen.v == 0.0
+    assert gen.run(out[0], out[1], out[2]) == 1 and gen.status == FeedStatus.HOLD
 
 
 def test_segments_at_names_the_segments_that_segment_at_names() -> None:

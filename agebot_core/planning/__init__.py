@@ -10,6 +10,7 @@ All SI (m, rad, s). The usual entry points:
 
 from __future__ import annotations
 
+from agebot_core.planning._feed_cycle import warm_up as warm_up_feed_cycle
 from agebot_core.planning.blend import CompositePath
 from agebot_core.planning.feedrate import (
     FeedMargins,
@@ -100,4 +101,5 @@ __all__ = [
     "sample_program",
     "simulate",
     "validate_nurbs",
+    "warm_up_feed_cycle",
 ]

@@ -51,13 +51,12 @@ import math
 from dataclasses import dataclass, replace
 from enum import IntEnum
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 from ruckig import (
-    ControlInterface,
     DurationDiscretization,
     InputParameter,
-    OutputParameter,
     Result,
     Ruckig,
     RuckigError,
@@ -67,6 +66,8 @@ from ruckig import (
 from agebot_core.errors import PlanningError
 from agebot_core.kinematics import explain_ik, inverse_kinematics_codes
 from agebot_core.params import DEFAULT_PARAMS, RobotParams
+from agebot_core.planning import _feed_cycle as fc
+from agebot_core.planning._feed_cycle import HOLD_OVERRIDE, STALL_RATIO, stop_distance
 
 DS_TARGET = 1e-3
 """Grid step of the path tables [m of parameter]."""
@@ -74,10 +75,6 @@ MAX_NODES = 200_000
 """Most grid nodes of one block (a 200 m path at 1 mm)."""
 STALL_TIME = 2.0
 """A feed that runs below ``STALL_RATIO`` of its wanted speed this long [s] is a stall."""
-STALL_RATIO = 1e-3
-"""Share of the wanted speed ``override * U(s)`` under which the feed counts as stalled [-]."""
-HOLD_OVERRIDE = 1e-3
-"""An override at or under this [-] brakes to a hold, like a stop (a feed hold)."""
 MIN_TURN_RADIUS = 1e-3
 """Smallest turn radius [m] of a CP path: a tighter turn (a near-cusp of a NURBS whose control
 polygon doubles back, a tiny blend zone at a sharp corner) is refused before any motion, as the
@@ -194,13 +191,39 @@ class RangeMin:
             prev = coarse[-1]
             coarse.append(np.minimum(prev[:-k], prev[k:]))
             k *= 2
-        self.fine = fine
-        self.coarse = coarse
-        self.suffix = np.minimum.accumulate(v[::-1])[::-1].copy()
+        # the levels as rows of one array each (padded with inf, never read), so that the
+        # compiled feed cycle reads them as they are
+        fine_rows = np.full((self.BLOCK_BITS + 1, max(v.size, 1)), np.inf)
+        for lev, arr in enumerate(fine):
+            fine_rows[lev, :arr.size] = arr
+        coarse_rows = np.full((max(len(coarse), 1), max(nb, 1)), np.inf)
+        for lev, arr in enumerate(coarse):
+            coarse_rows[lev, :arr.size] = arr
+        self._levels = (len(fine), [arr.size for arr in coarse])
+        self._use(fine_rows, coarse_rows, np.minimum.accumulate(v[::-1])[::-1].copy())
+
+    def _use(self, fine_rows: np.ndarray, coarse_rows: np.ndarray, suffix: np.ndarray) -> None:
+        """Read the tables from these arrays (:meth:`__init__`'s, or views of a stack)."""
+        n_fine, coarse_sizes = self._levels
+        self.fine_rows, self.coarse_rows, self.suffix = fine_rows, coarse_rows, suffix
+        self.fine = [fine_rows[lev, :self.size - (1 << lev) + 1] for lev in range(n_fine)]
+        self.coarse = [coarse_rows[lev, :size] for lev, size in enumerate(coarse_sizes)]
         # scalar reads through memoryviews: Python floats as fast as from lists, no copies
-        self._fine = [lv.data for lv in fine]
-        self._coarse = [lv.data for lv in coarse]
+        self._fine = [lv.data for lv in self.fine]
+        self._coarse = [lv.data for lv in self.coarse]
         self._suffix = self.suffix.data
+
+    @staticmethod
+    def stack(tables: list[RangeMin]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Tables of one size packed into one array each, a table per first index (for the
+        compiled feed cycle); the tables then read their values from these, so that no
+        second copy is kept."""
+        fine = np.stack([t.fine_rows for t in tables])
+        coarse = np.stack([t.coarse_rows for t in tables])
+        suffix = np.stack([t.suffix for t in tables])
+        for k, t in enumerate(tables):
+            t._use(fine[k], coarse[k], suffix[k])
+        return fine, coarse, suffix
 
     def __getstate__(self) -> np.ndarray:
         """Pickled as its values (memoryviews do not pickle; the tables are rebuilt)."""
@@ -316,15 +339,6 @@ def speed_for_distance(d: np.ndarray | float, w: np.ndarray | float,
     dv_long = (-b2 + np.sqrt(np.maximum(b2 * b2 - 4.0 * a2 * c2, 0.0))) / (2.0 * a2)
     dv = np.where(dv_short < a_max * a_max / j_max, dv_short, dv_long)
     return w + np.maximum(dv, 0.0) * (1.0 - 1e-9)
-
-
-def stop_distance(v: float, a_max: float, j_max: float) -> float:
-    """Distance [m] to stop from ``(v, a = 0)`` with jerk-limited braking."""
-    if v <= 0.0:
-        return 0.0
-    if v >= a_max * a_max / j_max:
-        return 0.5 * v * (v / a_max + a_max / j_max)
-    return v * math.sqrt(v / j_max)
 
 
 def _brake_pass(ue: np.ndarray, acc: np.ndarray, jerk: np.ndarray, h: float,
@@ -497,15 +511,21 @@ class PathTable:
         return int(self.x_coef.shape[0])
 
     def __getstate__(self) -> dict[str, object]:
-        """Pickled without the cached :attr:`lists` (Python floats: slow to unpickle, and
-        rebuilt on first use)."""
-        return {k: v for k, v in self.__dict__.items() if k != "lists"}
+        """Pickled without the cached :attr:`cycle_arrays` (rebuilt on first use)."""
+        return {k: v for k, v in self.__dict__.items() if k != "cycle_arrays"}
 
     @cached_property
-    def lists(self) -> tuple[list[float], list[float], list[float], list[float]]:
-        """U, B, A, J as Python lists (fast scalar access in the cycle)."""
-        return (self.vel_lim.tolist(), self.brake.tolist(), self.acc_lim.tolist(),
-                self.jerk_lim.tolist())
+    def cycle_arrays(self) -> tuple[np.ndarray, ...]:
+        """The table as the compiled feed cycle reads it (``_feed_cycle.feed_cycles``'s
+        arguments after ``st, par``): U, B, the speed levels, the range minima of A and J
+        stacked per level (the top level last) and those of U."""
+        mv = self.min_vel
+        return (np.ascontiguousarray(self.vel_lim, dtype=float),
+                np.ascontiguousarray(self.brake, dtype=float),
+                np.asarray(self.level_speed, dtype=float),
+                *RangeMin.stack([*self.level_acc, self.min_acc]),
+                *RangeMin.stack([*self.level_jerk, self.min_jerk]),
+                mv.fine_rows, mv.coarse_rows, mv.suffix)
 
     def node(self, s: float) -> int:
         """Nearest grid node of ``s``."""
@@ -907,7 +927,6 @@ def build_table(path: GeometricPath, p: RobotParams = DEFAULT_PARAMS, elbow: int
     assert guess is not None
     nominal, table = best if best is not None else guess
     table = replace(table, nominal_time=nominal)
-    _ = table.lists
     return table
 # ---------------------------------------------------------------------------------------------
 # run time
@@ -940,170 +959,114 @@ class FeedStatus(IntEnum):
     """At the end of the path, at rest."""
 
 
+_FEED_STATUS = tuple(FeedStatus)
+"""The statuses by value (the compiled cycle keeps them as numbers)."""
+
+
 class FeedrateGenerator:
-    """Online time law of one :class:`PathTable`: call :meth:`step` once per cycle."""
+    """Online time law of one :class:`PathTable`: call :meth:`step` once per cycle, or
+    :meth:`run` for many cycles at once (the cycle itself is compiled:
+    :mod:`agebot_core.planning._feed_cycle`)."""
 
     def __init__(self, table: PathTable, dt: float = 0.0005, s: float = 0.0, v: float = 0.0,
                  a: float = 0.0) -> None:
         """Start at path state ``s`` [m], ``v`` [m/s], ``a`` [m/s^2]."""
         self.table = table
         self.dt = dt
-        self.s = float(s)
-        self.v = float(v)
-        self.a = float(a)
-        self.override = 1.0
-        """Feed override 0..1 applied to U(s)."""
-        self.stopping = False
-        """True: brake to standstill along the path and hold."""
-        self.status = FeedStatus.MOVING
-        self.jerk = 0.0
-        """Path jerk of the last cycle [m/s^3]."""
+        self._st = np.zeros(fc.STATE_SIZE)
+        self._st[fc.S], self._st[fc.V], self._st[fc.A] = float(s), float(v), float(a)
+        self._st[fc.OVERRIDE] = 1.0
+        self._st[fc.STATUS] = FeedStatus.MOVING
+        self._par = np.zeros(fc.PARAM_SIZE)
+        self._par[fc.P_N] = table.nodes
+        self._par[fc.P_INV_DS] = 1.0 / table.ds
+        self._par[fc.P_LEN] = table.length
+        self._par[fc.P_DT] = dt
+        self._par[fc.P_STALL_CYCLES] = max(1, int(STALL_TIME / dt))
+        self._arrays: Any = table.cycle_arrays
         self._n = table.nodes
         self._inv_ds = 1.0 / table.ds
-        self._u, self._b, self._acc, self._jerk = table.lists
         self._len = table.length
-        self._otg = Ruckig(1, dt)
-        self._inp = InputParameter(1)
-        self._inp.control_interface = ControlInterface.Velocity
-        self._inp.target_acceleration = [0.0]
-        self._out = OutputParameter(1)
         self._final: Trajectory | None = None
         self._final_t = 0.0
-        self._final_wait = 0
-        self._slow = 0
-        self._stall_cycles = max(1, int(STALL_TIME / dt))
         self._min_vel = table.min_vel.query1
         self._speeds = list(table.level_speed)
         self._top = len(self._speeds) - 1
         self._acc_q = [rm.query1 for rm in table.level_acc] + [table.min_acc.query1]
         self._jerk_q = [rm.query1 for rm in table.level_jerk] + [table.min_jerk.query1]
-        self._ramp_key: tuple[float, float, float] | None = None
-        self._ramp_last: tuple[int, float, float, float, int] | None = None
+        self._one = (np.empty(1), np.empty(1), np.empty(1))
 
-    # -- helpers -------------------------------------------------------------------------------
+    # -- the state -------------------------------------------------------------------------------
+
+    @property
+    def s(self) -> float:
+        """Path position [m]."""
+        return float(self._st[fc.S])
+
+    @s.setter
+    def s(self, value: float) -> None:
+        self._st[fc.S] = float(value)
+
+    @property
+    def v(self) -> float:
+        """Path speed [m/s]."""
+        return float(self._st[fc.V])
+
+    @v.setter
+    def v(self, value: float) -> None:
+        self._st[fc.V] = float(value)
+
+    @property
+    def a(self) -> float:
+        """Path acceleration [m/s^2]."""
+        return float(self._st[fc.A])
+
+    @a.setter
+    def a(self, value: float) -> None:
+        self._st[fc.A] = float(value)
+
+    @property
+    def jerk(self) -> float:
+        """Path jerk of the last cycle [m/s^3]."""
+        return float(self._st[fc.JERK])
+
+    @property
+    def status(self) -> FeedStatus:
+        """State after the last cycle."""
+        return _FEED_STATUS[int(self._st[fc.STATUS])]
+
+    @property
+    def override(self) -> float:
+        """Feed override 0..1 applied to U(s)."""
+        return float(self._st[fc.OVERRIDE])
+
+    @override.setter
+    def override(self, value: float) -> None:
+        self._st[fc.OVERRIDE] = float(value)
+
+    @property
+    def stopping(self) -> bool:
+        """True: brake to standstill along the path and hold."""
+        return bool(self._st[fc.STOPPING])
+
+    @stopping.setter
+    def stopping(self, value: bool) -> None:
+        self._st[fc.STOPPING] = 1.0 if value else 0.0
+
+    def _set(self, s: float, v: float, a: float, status: FeedStatus) -> None:
+        st = self._st
+        st[fc.S], st[fc.V], st[fc.A], st[fc.STATUS] = s, v, a, status
+
+    # -- the exact landing on the end (planned with ruckig, here) ---------------------------
 
     def _node(self, s: float) -> int:
         i = int(s * self._inv_ds + 0.5)
         return 0 if i < 0 else (self._n if i > self._n else i)
 
-    def _ramp(self, s: float, v: float, a: float
-              ) -> tuple[int, float, float, float, int] | None:
-        """:meth:`_ramp_of`, remembered for the last state asked: a cycle starts at the state
-        whose safety the last cycle tested (:meth:`_safe`), so it is asked twice in a row."""
-        key = (s, v, a)
-        if key == self._ramp_key:
-            return self._ramp_last
-        out = self._ramp_of(s, v, a)
-        self._ramp_key = key
-        self._ramp_last = out
-        return out
-
-    def _ramp_of(self, s: float, v: float, a: float
-                 ) -> tuple[int, float, float, float, int] | None:
-        """The lowest speed level whose limits hold for ``(s, v, a)`` and for the ramp of the
-        acceleration to zero from it (at that level's jerk limit, the lowest on its way).
-
-        With ``a >= 0`` the speed rises to the ramp's end, with ``a < 0`` it only falls. Returns
-        ``(level, jerk, s0, v0, i)``: the ramp ends at ``(s0, v0, 0)``, i is the node of s;
-        None when the speed is above U on the ramp's way.
-        """
-        n = self._n
-        inv = self._inv_ds
-        speeds = self._speeds
-        i = int(s * inv)
-        i = 0 if i < 0 else (n if i > n else i)
-        # the cells this cycle's travel touches (the tables already hold over 2 nodes); not
-        # more, so that the stretch of a ramp the feed follows never grows ahead of its end
-        i1 = int((s + v * self.dt) * inv) + 1
-        i1 = n if i1 > n else (i + 1 if i1 <= i else i1)
-        lv = bisect.bisect_left(speeds, v * (1.0 - 1e-9))
-        aa = a if a >= 0.0 else -a
-        for _ in range(4):
-            jerk = self._jerk_q[lv](i, i1)
-            t = aa / jerk
-            if a >= 0.0:
-                v0 = v + 0.5 * a * t
-                s0 = s + v * t + 0.5 * a * t * t - jerk * t * t * t / 6.0
-                top = v0
-            else:
-                v0 = v + 0.5 * a * t
-                s0 = s + v * t + 0.5 * a * t * t + jerk * t * t * t / 6.0
-                top = v
-            i0 = int(s0 * inv) + 1
-            i0 = n if i0 > n else (i1 if i0 < i1 else i0)
-            lv0 = bisect.bisect_left(speeds, top * (1.0 - 1e-9))
-            if lv0 <= lv and i0 <= i1:
-                if top > self._min_vel(i, i0) * (1.0 + 1e-9):
-                    return None
-                return lv, jerk, s0, v0, i
-            lv = lv0 if lv0 > lv else lv
-            i1 = i0 if i0 > i1 else i1
-        return None
-    def _safe(self, s: float, v: float, a: float) -> bool:
-        """Can the state ``(s, v, a)`` still honour the envelope (B, U, no reversal)?
-
-        With ``a >= 0`` the acceleration is ramped to zero first; the point reached must be
-        under B and U must hold on the way. With ``a < 0`` the deceleration is ended at once:
-        the speed then reached must be >= 0 and under B there. The acceleration and the ramps
-        keep to the limits of the lowest speed level that holds on the ramp's way.
-        """
-        ramp = self._ramp(s, v, a)
-        if ramp is None:
-            return False
-        lv, _, s0, v0, i = ramp
-        n = self._n
-        if v0 < -1e-12:
-            return False
-        aa = a if a >= 0.0 else -a
-        if aa > self._acc_q[lv](i, i + 2 if i + 2 < n else n) * (1.0 + 1e-9):
-            return False
-        if s0 >= self._len:
-            if s0 <= self._len + 1e-9 and v0 <= self._b[n] + 1e-9:
-                return True
-        else:
-            j = int(s0 * self._inv_ds)
-            b = self._b[j]
-            if j < n and self._b[j + 1] < b:
-                b = self._b[j + 1]
-            if v0 <= b + 1e-9:
-                return True
-        if a >= 0.0:
-            return False
-        # braking: on the brake from an a = 0 state under B whose first jerk ramp led here
-        # (the brake that B promises from there goes on from this state)
-        jerk = ramp[1]
-        t = -a / jerk
-        vv = v + 0.5 * a * a / jerk
-        ss = s - vv * t + jerk * t * t * t / 6.0
-        if ss < 0.0:
-            return False
-        lv_v = bisect.bisect_left(self._speeds, vv * (1.0 - 1e-9))
-        if lv_v > lv:
-            return False
-        j = int(ss * self._inv_ds)
-        b = self._b[j]
-        if j < n and self._b[j + 1] < b:
-            b = self._b[j + 1]
-        return vv <= b + 1e-9
-
     def _end_level(self, v: float) -> int:
         """Speed level of ``v``."""
         lv = bisect.bisect_left(self._speeds, v * (1.0 - 1e-9))
         return lv if lv < self._top else self._top
-
-    def _braking_to_hold(self) -> bool:
-        """Is the feed braking to a standstill: a stop, or an override of about 0 (a hold)?"""
-        return self.stopping or self.override <= HOLD_OVERRIDE
-
-    def _stop_reaches_end(self) -> bool:
-        """Does the brake that ruckig just planned (a stop or hold) end within 1 µm of the end
-        or past it?
-
-        B holds on its grid only; a brake on B's edge would end a few µm past the end, where
-        the path stops short (an acceleration spike). Such a brake lands on the end instead.
-        """
-        traj = self._out.trajectory
-        return bool(traj.at_time(traj.duration)[0][0] >= self._len - 1e-6)
 
     def _try_final(self, i: int) -> bool:
         """Plan the exact landing on the end; True when it stays under U.
@@ -1112,16 +1075,17 @@ class FeedrateGenerator:
         the end); otherwise the landing keeps to the override and does not speed up much.
         """
         n = self._n
+        s, v, a = self.s, self.v, self.a
         u_rest = self._min_vel(i, n)
-        if self._braking_to_hold():
+        if self.stopping or self.override <= HOLD_OVERRIDE:
             v_max = max(u_rest, 1e-6)
         else:
-            v_max = max(min(u_rest * self.override, max(self.v, 0.01)), 1e-6)
-        lv = self._end_level(max(self.v, v_max))
+            v_max = max(min(u_rest * self.override, max(v, 0.01)), 1e-6)
+        lv = self._end_level(max(v, v_max))
         inp = InputParameter(1)
-        inp.current_position = [self.s]
-        inp.current_velocity = [self.v]
-        inp.current_acceleration = [self.a]
+        inp.current_position = [s]
+        inp.current_velocity = [v]
+        inp.current_acceleration = [a]
         inp.target_position = [self._len]
         inp.target_velocity = [0.0]
         inp.target_acceleration = [0.0]
@@ -1138,52 +1102,38 @@ class FeedrateGenerator:
             return False
         # the path must never run backwards (a discrete duration can make ruckig overshoot)
         ext = traj.position_extrema[0]
-        if (ext.min < self.s - 1e-10 or ext.max > self._len + 1e-10
+        if (ext.min < s - 1e-10 or ext.max > self._len + 1e-10
                 or _lowest_velocity(traj) < -1e-9):
             return False
+        u = self.table.vel_lim
         dur = traj.duration
         k = max(2, int(dur / (8 * self.dt)) + 1)
         for step in range(1, k + 1):
             pos, vel, _ = traj.at_time(dur * step / k)
-            if pos[0] < self.s - 1e-9 or vel[0] < -1e-9:
+            if pos[0] < s - 1e-9 or vel[0] < -1e-9:
                 return False
             j = int(pos[0] * self._inv_ds)
             j = n if j > n else j
-            lim = self._u[j]
-            if j < n and self._u[j + 1] < lim:
-                lim = self._u[j + 1]
+            lim = float(u[j] if j == n else min(u[j], u[j + 1]))
             if vel[0] > lim * (1.0 + 1e-6):
                 return False
         self._final = traj
         self._final_t = 0.0
         return True
 
-    def _land(self, i: int) -> bool:
-        """Try the exact landing on the end (:meth:`_try_final`), at most every 20 cycles
-        once a try failed; True when it is planned (then :meth:`_advance_final` runs it)."""
-        self._final_wait -= 1
-        if self._final_wait > 0:
-            return False
-        if self._try_final(i):
-            return True
-        self._final_wait = 20
-        return False
-
     def _advance_final(self) -> FeedStatus:
         assert self._final is not None
         self._final_t += self.dt
         a_prev = self.a
         if self._final_t >= self._final.duration - 1e-9:
-            self.s, self.v, self.a = self._len, 0.0, 0.0
-            self.status = FeedStatus.DONE
+            self._set(self._len, 0.0, 0.0, FeedStatus.DONE)
         else:
             pos, vel, acc = self._final.at_time(self._final_t)
-            self.s, self.v, self.a = pos[0], vel[0], acc[0]
-            self.status = FeedStatus.MOVING
-        self.jerk = (self.a - a_prev) / self.dt
+            self._set(pos[0], vel[0], acc[0], FeedStatus.MOVING)
+        self._st[fc.JERK] = (self.a - a_prev) / self.dt
         return self.status
 
-    # -- the cycle ------------------------------------------------------------------------------
+    # -- the cycles -----------------------------------------------------------------------------
 
     def step(self) -> FeedStatus:
         """Advance one cycle; the new state is in ``s, v, a``.
@@ -1191,206 +1141,58 @@ class FeedrateGenerator:
         Raises:
             PlanningError: when the feed stalls (see :data:`STALL_TIME`); never expected.
         """
-        if self.status == FeedStatus.DONE:
-            return self.status
-        dt = self.dt
-        s, v, a = self.s, self.v, self.a
-        if self._final is not None:  # the landing is itself a stop: a stop or hold lets it end
-            return self._advance_final()
-        n = self._n
-        i = self._node(s)
-        lo = int(s * self._inv_ds)
-        lo = 0 if lo < 0 else (n if lo > n else lo)
-        hi = lo + 2 if lo + 2 < n else n
-        # the limits of the cells this cycle and the next ramp may touch, of the lowest speed
-        # level that holds for this state and its ramp
-        ramp = self._ramp(s, v, a)
-        if ramp is not None:
-            lv, jerk = ramp[0], ramp[1]
-        else:  # above U or B: brake with the limits of the speed now
-            lv = bisect.bisect_left(self._speeds, v * (1.0 + 1e-6))
-            lv = lv if lv < self._top else self._top
-            jerk = self._jerk_q[lv](lo, hi)
-        acc_run = self._acc_q[lv](lo, hi)
-        target = 0.0
-        if not self.stopping:
-            u = self._u[i]
-            if i < n and self._u[i + 1] < u:
-                u = self._u[i + 1]
-            target = self.override * u
-            if self.override > HOLD_OVERRIDE:  # near the end: hand over to an exact landing
-                ap = a if a > 0.0 else 0.0
-                v0 = v + 0.5 * ap * ap / jerk
-                remaining = self._len - s - v * ap / jerk
-                lv_e = self._end_level(v0)
-                a_e = self._acc_q[lv_e](i, n)
-                j_e = self._jerk_q[lv_e](i, n)
-                # (not in a level much weaker than the lowest: the landing would brake far
-                # too early with its limits; the feed brakes along B down to a better level)
-                strong = lv_e == 0 or a_e >= 0.8 * self._acc_q[0](i, n)
-                if (remaining <= 0.002 or (strong and stop_distance(v0, a_e, j_e)
-                                           >= 0.98 * remaining - 1e-7)) and self._land(i):
-                    return self._advance_final()
-        elif v <= 1e-9 and -1e-9 <= a <= 1e-9:
-            self.v = self.a = self.jerk = 0.0
-            self.status = FeedStatus.HOLD
-            return self.status
-        # a feed far below what it is asked for, for seconds, does not reach the end: report it
-        # instead of creeping on forever (the loop then brakes and stops with an error)
-        if target > 0.0 and v < STALL_RATIO * target:
-            self._slow += 1
-            if self._slow > self._stall_cycles:
+        if self._st[fc.STATUS] != fc.DONE:
+            self.run(*self._one)
+        return self.status
+
+    def run(self, out_s: np.ndarray, out_v: np.ndarray, out_a: np.ndarray,
+            s_mark: float = math.inf) -> int:
+        """Run cycles, one per row of the arrays at most, writing the state after each.
+
+        Stops after a cycle that leaves the feed held or done, or that passes ``s_mark``
+        [m] (an event mark).
+
+        Returns:
+            The cycles run (0 when the feed is done already).
+
+        Raises:
+            PlanningError: when the first cycle finds the feed stalled (see
+                :data:`STALL_TIME`; a stall after other cycles ends the call, and the next
+                one raises); never expected.
+        """
+        total = out_s.shape[0]
+        k = 0
+        skip_land = False
+        st = self._st
+        while k < total and st[fc.STATUS] != fc.DONE:
+            if self._final is not None:  # the landing is itself a stop: a stop or hold lets
+                s_before = st[fc.S]  # it end
+                status = self._advance_final()
+                out_s[k], out_v[k], out_a[k] = st[fc.S], st[fc.V], st[fc.A]
+                k += 1
+                if status != FeedStatus.MOVING or s_before < s_mark <= st[fc.S]:
+                    break
+                continue
+            rows = (out_s[k:], out_v[k:], out_a[k:]) if k else (out_s, out_v, out_a)
+            args: Any = (st, self._par, *self._arrays, *rows, total - k, s_mark, skip_land)
+            ran, end, target = fc.feed_cycles(*args)
+            k += ran
+            skip_land = False
+            if end == fc.END_LAND:
+                if not self._try_final(self._node(self.s)):
+                    st[fc.FINAL_WAIT] = 20.0  # tried again 20 cycles on at the earliest
+                    skip_land = True
+            elif end == fc.END_STALL:
+                if k:  # the cycles before it are the caller's; the next call raises
+                    break
+                s, v = self.s, self.v
                 raise PlanningError(
                     f"the feed stalls at s = {s * 1e3:.3f} mm of {self._len * 1e3:.3f} mm: "
                     f"{v * 1e3:.3g} mm/s for {STALL_TIME:g} s, under "
                     f"{STALL_RATIO * target * 1e3:.3g} mm/s (a planner defect)")
-        else:
-            self._slow = 0
-        if a == 0.0 and v == target and self.override > HOLD_OVERRIDE:
-            # at the target speed: ruckig would keep it; the same state as :meth:`cruise`'s
-            s1, v1, a1 = s + v * dt, v, 0.0
-            res = Result.Finished
-        else:
-            inp = self._inp
-            inp.current_position = [s]
-            inp.current_velocity = [v]
-            inp.current_acceleration = [a]
-            inp.target_velocity = [target]
-            inp.max_acceleration = [acc_run]
-            inp.max_jerk = [jerk]
-            try:
-                res = self._otg.update(inp, self._out)
-            except RuckigError:  # pragma: no cover - degenerate limits
-                res = Result.Error
-            s1 = self._out.new_position[0]
-            v1 = self._out.new_velocity[0]
-            a1 = self._out.new_acceleration[0]
-        if res in (Result.Working, Result.Finished):
-            if self._braking_to_hold() and self._stop_reaches_end() and self._land(i):
-                return self._advance_final()
-        else:  # pragma: no cover - ruckig refuses only invalid input
-            s1, v1, a1 = s + v * dt, v, a
-        if v1 < 0.0:
-            v1 = 0.0
-            s1 = max(s1, s)
-        if not self._safe(s1, v1, a1):
-            j_lo = min(max(-jerk, (-acc_run - a) / dt), jerk)
-            s1, v1, a1 = self._largest_safe(s, v, a, j_lo, max(min((a1 - a) / dt, jerk), j_lo),
-                                            jerk)
-        if s1 > self._len:
-            s1 = self._len
-        self.jerk = (a1 - a) / dt
-        self.s, self.v, self.a = s1, v1, a1
-        if v1 <= 1e-9 and -1e-9 <= a1 <= 1e-9 and (self.stopping or self.override <= 0.0):
-            self.v = self.a = 0.0
-            self.status = FeedStatus.HOLD
-        else:
-            self.status = FeedStatus.MOVING
-        if self.s >= self._len - 1e-12 and self.v <= 1e-9:
-            self.s, self.v, self.a = self._len, 0.0, 0.0
-            self.status = FeedStatus.DONE
-        return self.status
-
-    def cruise(self, limit: int, s_mark: float = math.inf) -> np.ndarray:
-        """Run the cycles ahead that :meth:`step` would run at a constant speed, at once.
-
-        A cruise cycle starts at the target speed ``override * U`` with no acceleration, far
-        from the end's landing, and its next state ``s + v dt`` is safe (:meth:`_safe`):
-        then :meth:`step` does nothing else, and neither does this (the same arithmetic,
-        the same checks on arrays). Stops at the first cycle that is not such a cycle.
-
-        Args:
-            limit: most cycles to run.
-            s_mark: the cycles end before reaching this path position [m] (an event mark).
-
-        Returns:
-            The path positions after each cycle run [m], shape (k,), k = 0..limit; the state
-            is after the last (unchanged when k = 0).
-        """
-        v = self.v
-        if (self.status != FeedStatus.MOVING or self._final is not None or self.stopping
-                or self.a != 0.0 or self.override <= HOLD_OVERRIDE or v <= 1e-9
-                or limit <= 0):
-            return _NO_CYCLES
-        n = self._n
-        i = self._node(self.s)
-        u = self._u[i]
-        if i < n and self._u[i + 1] < u:
-            u = self._u[i + 1]
-        if v != self.override * u:
-            return _NO_CYCLES
-        # step's landing test cannot pass before s_land: the stop distance only shrinks ahead
-        # (its limits are minima over the rest of the path), the distance left must shrink
-        lv_e = self._end_level(v)
-        reach = stop_distance(v, self._acc_q[lv_e](i, n), self._jerk_q[lv_e](i, n))
-        s_land = self._len - max(0.002, (reach + 1e-7) / 0.98) - 1e-9
-        dt = self.dt
-        ds = v * dt
-        k = min(limit, int((min(s_land, s_mark) - self.s) / ds))
-        if k <= 0:
-            return _NO_CYCLES
-        path = np.full(k + 1, ds)
-        path[0] = self.s
-        np.cumsum(path, out=path)  # sequential sums: step's s + v dt, cycle after cycle
-        before, after = path[:-1], path[1:]
-        inv = self._inv_ds
-        tab = self.table
-        node = np.minimum(np.floor(before * inv + 0.5).astype(np.intp), n)
-        u_node = np.minimum(tab.vel_lim[node], tab.vel_lim[np.minimum(node + 1, n)])
-        ok = (self.override * u_node == v) & (before < s_land) & (after < s_mark)
-        lo = np.minimum(np.floor(after * inv).astype(np.intp), n)
-        hi = np.floor((after + ds) * inv).astype(np.intp) + 1
-        hi = np.where(hi > n, n, np.where(hi <= lo, lo + 1, hi))
-        ok &= v <= tab.min_vel.query(lo, hi) * (1.0 + 1e-9)
-        ok &= v <= np.minimum(tab.brake[lo], tab.brake[np.minimum(lo + 1, n)]) + 1e-9
-        run = k if ok.all() else int(np.argmin(ok))
-        if run == 0:
-            return _NO_CYCLES
-        self.s = float(path[run])
-        self.jerk = 0.0
-        self._slow = 0
-        return after[:run]
-
-    def _largest_safe(self, s: float, v: float, a: float, j_lo: float, j_hi: float,
-                      jerk: float) -> tuple[float, float, float]:
-        """Next state under the largest constant jerk in [j_lo, j_hi] that stays safe.
-
-        When none is safe: keep braking (``j_lo``), but never so hard that the path would have
-        to run backwards before the deceleration is ended.
-        """
-        dt = self.dt
-        dt2 = 0.5 * dt * dt
-        dt3 = dt * dt * dt / 6.0
-
-        def state(j: float) -> tuple[float, float, float]:
-            return s + v * dt + a * dt2 + j * dt3, v + a * dt + j * dt2, a + j * dt
-
-        # bisection of [j_lo, j_hi] for the largest safe jerk; j_lo (braking at the
-        # acceleration limit, the common case on a brake along B) is taken when no jerk above
-        # it was safe, and only tested when braking there would end below zero speed
-        lo, hi = j_lo, j_hi
-        for _ in range(SAFE_JERK_HALVINGS if hi - lo > 1e-6 * jerk else 0):
-            mid = 0.5 * (lo + hi)
-            if self._safe(*state(mid)):
-                lo = mid
-            else:
-                hi = mid
-        if lo == j_lo:
-            # (with a little less than the jerk limit: the next cycles' may be lower)
-            jg = 0.97 * jerk
-            s1, v1, a1 = state(lo)
-            if a1 < 0.0 and v1 - 0.5 * a1 * a1 / jg < 0.0 and not self._safe(s1, v1, a1):
-                lo, hi = j_lo, jerk
-                for _ in range(12):
-                    mid = 0.5 * (lo + hi)
-                    s1, v1, a1 = state(mid)
-                    if a1 < 0.0 and v1 - 0.5 * a1 * a1 / jg < 0.0:
-                        lo = mid
-                    else:
-                        hi = mid
-                lo = hi
-        s1, v1, a1 = state(lo)
-        return s1, max(v1, 0.0), a1
+            elif end != fc.END_LIMIT:
+                break
+        return k
 
     def remaining_time(self) -> float:
         """Rough time to the end at the current override [s]."""
@@ -1401,18 +1203,6 @@ class FeedrateGenerator:
         return self.table.nominal_time * frac / k
 
 
-_NO_CYCLES = np.empty(0)
-"""No cycle run (:meth:`FeedrateGenerator.cruise`)."""
-
-SAFE_JERK_HALVINGS = 1
-"""Halvings of the jerk window in :meth:`FeedrateGenerator._largest_safe` (run when the ruckig
-step is not safe: a fifth of the cycles on the reference paths); each costs a safety test of
-about 7 us. Measured on the reference paths of ``bench/planning.py`` with 0, 1, 2 and 6
-halvings: the total duration stayed within 0.05 s of 17.3 s; the cycle p99 was 91-95, 98-116,
-103-130 and 133-158 us (p50 55-64 us as the host's load varied); the mean change of the path
-jerk from one cycle to the next was 8.6, 7.2, 6.8 and 5.5 % of its peak. Finer halving makes
-the jerk smoother but no faster, so one halving is kept."""
-
 SELECT_DT = 0.002
 """Cycle [s] of the feed simulations that pick the reserve at U in :func:`build_table`."""
 
@@ -1421,27 +1211,34 @@ def _feed_time(table: PathTable, dt: float, v0: float, max_time: float) -> float
     """Duration [s] of the feed at 100 % from ``(0, v0)`` (``max_time`` when longer)."""
     gen = FeedrateGenerator(table, dt, 0.0, v0)
     limit = int(max_time / dt)
+    out = (np.empty(min(limit, FEED_CHUNK)), np.empty(min(limit, FEED_CHUNK)),
+           np.empty(min(limit, FEED_CHUNK)))
     k = 0
     while gen.status != FeedStatus.DONE and k < limit:
-        gen.step()
-        k += 1
+        k += gen.run(out[0][:limit - k], out[1][:limit - k], out[2][:limit - k])
     return k * dt
+
+
+FEED_CHUNK = 4096
+"""Cycles per :meth:`FeedrateGenerator.run` call of the feed simulations."""
 
 
 def simulate(table: PathTable, dt: float = 0.0005, s0: float = 0.0, v0: float = 0.0,
              max_time: float = 3600.0) -> np.ndarray:
     """Run a generator to the end at 100 %; returns the states ``(t, s, v, a)``, (n, 4)."""
     gen = FeedrateGenerator(table, dt, s0, v0)
-    rows = [(0.0, gen.s, gen.v, gen.a)]
-    k = 0
     limit = int(max_time / dt)
+    rows = [np.array([[gen.s, gen.v, gen.a]])]
+    k = 0
     while gen.status != FeedStatus.DONE and k < limit:
-        gen.step()
-        k += 1
-        rows.append((k * dt, gen.s, gen.v, gen.a))
+        chunk = np.empty((3, min(FEED_CHUNK, limit - k)))
+        m = gen.run(chunk[0], chunk[1], chunk[2])
+        rows.append(chunk[:, :m].T)
+        k += m
     if gen.status != FeedStatus.DONE:  # pragma: no cover - would be a planner bug
         raise PlanningError(f"the feed did not reach the end within {max_time} s")
-    return np.asarray(rows)
+    states = np.concatenate(rows)
+    return np.column_stack((np.arange(states.shape[0]) * dt, states))
 
 
 __all__ = [

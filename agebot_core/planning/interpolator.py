@@ -1088,49 +1088,31 @@ class Interpolator:
         first cycle that ends the run (the feed not moving, an event, a failure); returns
         how many."""
         gen = self._feed(blk)
-        fired = len(self._events)
-        path_s: list[float] = []
-        path_v: list[float] = []
-        path_a: list[float] = []
-        feed = FeedStatus.MOVING
-        failure = ""
         rows = pos.shape[0]
-        j = 0
-        while j < rows:
-            # (a cruise has no acceleration: the next event is looked up only then)
-            cruise = gen.cruise(rows - j, self._next_mark(blk, gen.s)) if gen.a == 0.0 else None
-            if cruise is not None and cruise.size:  # cycles at a constant feed, no event: at once
-                k = cruise.size
-                for _ in range(k):  # one addition a cycle, as step's: the same clock
-                    self.time += self.dt
-                path_s.extend(cruise.tolist())
-                path_v.extend([gen.v] * k)
-                path_a.extend([0.0] * k)
-                seg[j:j + k] = blk.segments_at(cruise)
-                j += k
-                continue
+        path = np.empty((3, rows))
+        s_start = gen.s
+        failure = ""
+        try:
+            m = gen.run(path[0], path[1], path[2], self._next_mark(blk, s_start))
+        except PlanningError as exc:  # (raised by the first cycle of a call only)
+            failure = f"PlanningError: {_where_on(blk, exc)}"
+            m = 0
+        except Exception as exc:  # as step(): report instead of raising
+            failure = f"{type(exc).__name__}: {exc}"
+            m = 0
+        if m == 0 and not failure:  # the feed was done already: it stays at its end
+            path[:, 0] = gen.s, gen.v, gen.a
+            m = 1
+        for _ in range(m + (1 if failure else 0)):  # one addition a cycle: the same clock
             self.time += self.dt
-            s_before = gen.s
-            try:
-                feed = gen.step()
-            except PlanningError as exc:
-                failure = f"PlanningError: {_where_on(blk, exc)}"
-            except Exception as exc:  # as step(): report instead of raising
-                failure = f"{type(exc).__name__}: {exc}"
-            if failure:
-                break
-            path_s.append(gen.s)
-            path_v.append(gen.v)
-            path_a.append(gen.a)
-            seg[j] = self._cp_passed(blk, s_before)
-            j += 1
-            if feed != FeedStatus.MOVING or len(self._events) > fired:
-                break
-        m = len(path_s)
-        if m:
+        feed = gen.status
+        if m:  # (a failure is the first cycle of a run: m = 0 then)
+            seg[:m] = blk.segments_at(path[0, :m])
+            # the run ends at the first cycle that passes an event: its events fire then
+            self._cp_passed(blk, float(path[0, m - 2]) if m > 1 else s_start)
+            path_s, path_v, path_a = path[0, :m], path[1, :m], path[2, :m]
             tab = blk.table
-            x, q_tab, qd, qdd = _cp_states(tab, np.array(path_s), np.array(path_v),
-                                           np.array(path_a))
+            x, q_tab, qd, qdd = _cp_states(tab, path_s, path_v, path_a)
             theta, code = _ik_array(x, self.p, tab.elbow)
             solved = (code == 0) & np.all(np.isfinite(x), axis=1)
             pos[:m] = np.where(solved[:, None], theta, q_tab)

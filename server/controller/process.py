@@ -23,6 +23,7 @@ import numpy as np
 import zenoh
 
 from agebot_core.params import RobotParams
+from agebot_core.planning import warm_up_feed_cycle
 from agebot_core.units import joints_from_display, joints_to_display
 from server.api.service import ApiService
 from server.api.validate import ApiError
@@ -90,6 +91,7 @@ class ControllerProcess:
             self.link = InProcessDrives(_raw, positions=self._drive_positions(params))
         else:
             self.link = DriveLink(self.session, args.robot_id, lockstep=args.virtual_time)
+        warm_up_feed_cycle()  # now, not in the first cycle of a run's first CP block
         self.controller = Controller(params, cell, self.link, virtual_time=args.virtual_time,
                                      on_event=self.publish_event, robot_id=args.robot_id)
         self.api = ApiService(self.session, args.robot_id, self.controller, self.store, params,
