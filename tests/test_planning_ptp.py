@@ -226,3 +226,35 @@ def test_a_plan_is_a_complete_frozen_trajectory() -> None:
     np.testing.assert_array_equal(traj.target_velocity, np.zeros(7))
     with pytest.raises(FrozenInstanceError):
         traj.duration = 1.0  # type: ignore[misc]
+
+
+def test_sample_is_ruckigs_at_time_bit_for_bit() -> None:
+    """The array evaluation of a PTP (the interpolator's batches) gives what ruckig's own
+    at_time gives at each time, to the last bit: from rest and from motion (ruckig's brake
+    first), all synchronizations, before the start and past the end (clamped)."""
+    rng = np.random.default_rng(3)
+    lo = np.array([a.min_position for a in P.axes])
+    hi = np.array([a.max_position for a in P.axes])
+    vmax = np.array([a.max_velocity for a in P.axes])
+    amax = np.array([a.max_acceleration for a in P.axes])
+    checked = braked = 0
+    for trial in range(60):
+        q0 = lo + (hi - lo) * rng.uniform(0.2, 0.8, 7)
+        q1 = lo + (hi - lo) * rng.uniform(0.2, 0.8, 7)
+        v0 = vmax * rng.uniform(-0.9, 0.9, 7) if trial % 2 else None
+        a0 = amax * rng.uniform(-0.5, 0.5, 7) if trial % 3 == 0 and v0 is not None else None
+        try:
+            traj = plan_ptp(q0, q1, P, current_velocity=v0, current_acceleration=a0,
+                            speed=0.6, synchronization=("time", "phase", "none")[trial % 3])
+        except PlanningError:
+            continue
+        braked += any(prof.brake.duration > 0 for prof in traj.trajectory.profiles[0])
+        times = np.concatenate([np.linspace(-0.01, traj.duration + 0.01, 301),
+                                [traj.duration, 0.0]])
+        pos, vel, acc = traj.sample(times)
+        for k, t in enumerate(times):
+            want = traj.trajectory.at_time(min(max(float(t), 0.0), traj.duration))
+            assert pos[k].tolist() == want[0] and vel[k].tolist() == want[1]
+            assert acc[k].tolist() == want[2]
+            checked += 1
+    assert checked > 10_000 and braked > 5

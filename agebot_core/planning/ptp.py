@@ -75,10 +75,63 @@ class PtpTrajectory:
         return np.array(pos), np.array(vel), np.array(acc)
 
     def sample(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Positions, velocities and accelerations at ``times`` [s], each (n, 7)."""
-        rows = [self.trajectory.at_time(min(max(float(t), 0.0), self.duration)) for t in times]
-        return (np.array([r[0] for r in rows]), np.array([r[1] for r in rows]),
-                np.array([r[2] for r in rows]))
+        """Positions, velocities and accelerations at ``times`` [s], each (n, 7), clamped
+        to [0, duration]: :meth:`at_time` at each, evaluated on arrays (ruckig's own
+        piecewise-cubic evaluation, in the same order of operations)."""
+        t = np.minimum(np.maximum(np.asarray(times, dtype=float), 0.0), self.duration)
+        pieces = self.__dict__.get("_pieces")
+        if pieces is None:
+            pieces = self.__dict__["_pieces"] = _profile_pieces(self.trajectory)
+        if not pieces:  # waypoints or a final acceleration phase: ruckig, time by time
+            rows = [self.trajectory.at_time(float(ti)) for ti in t]
+            return (np.array([r[0] for r in rows]), np.array([r[1] for r in rows]),
+                    np.array([r[2] for r in rows]))
+        ruckig_end = self.trajectory.duration
+        pos = np.empty((t.size, len(pieces)))
+        vel = np.empty_like(pos)
+        acc = np.empty_like(pos)
+        for k, (bd, bt0, brake, t_sum, states) in enumerate(pieces):
+            td = t - bd
+            idx = np.searchsorted(t_sum, td, side="right")
+            past = idx >= 7  # (this axis's profile is over: it holds its end state)
+            off = np.where(idx > 0, td - t_sum[np.minimum(np.maximum(idx - 1, 0), 6)], td)
+            off = np.where(past, td - t_sum[-1], off)
+            end = t >= ruckig_end  # (ruckig: from the end state, whatever the phases say)
+            off = np.where(end, t - (bd + t_sum[-1]), off)
+            idx = np.where(end, 7, np.minimum(idx, 7))
+            p0, v0, a0, j = (states[m][idx] for m in range(4))
+            if bd > 0.0:  # the brake before the profile
+                first = t < bt0
+                in_brake = t < bd
+                tb = np.where(first, t, t - bt0)
+                b = (brake[m][np.where(first, 0, 1)] for m in range(4))
+                off = np.where(in_brake, tb, off)
+                p0, v0, a0, j = (np.where(in_brake, bm, m_) for bm, m_ in zip(b, (p0, v0, a0, j),
+                                                                              strict=True))
+            pos[:, k] = p0 + off * (v0 + off * (a0 / 2 + off * j / 6))
+            vel[:, k] = v0 + off * (a0 + off * j / 2)
+            acc[:, k] = a0 + off * j
+        return pos, vel, acc
+
+
+def _profile_pieces(trajectory: Trajectory) -> list[tuple] | None:
+    """Per axis of a one-section ruckig trajectory: its brake's duration and first phase,
+    the brake's and the profile's phase start states ``(p, v, a, j)`` (the jerk of the
+    state after the profile 0) and the profile's phase end times; [] when it has waypoints
+    or a final acceleration phase."""
+    sections = trajectory.profiles
+    if len(sections) != 1:
+        return []
+    out = []
+    for prof in sections[0]:
+        if prof.accel.duration > 0.0:
+            return []
+        b = prof.brake
+        brake = (np.array(b.p), np.array(b.v), np.array(b.a), np.array(b.j))
+        states = (np.array(prof.p), np.array(prof.v), np.array(prof.a),
+                  np.array([*prof.j, 0.0]))
+        out.append((b.duration, b.t[0], brake, np.cumsum(prof.t), states))
+    return out
 
 
 _F64 = np.dtype(float)
