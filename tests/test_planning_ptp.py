@@ -258,3 +258,28 @@ def test_sample_is_ruckigs_at_time_bit_for_bit() -> None:
             assert acc[k].tolist() == want[2]
             checked += 1
     assert checked > 10_000 and braked > 5
+
+
+def test_a_start_ruckig_cannot_plan_from_is_a_planning_error() -> None:
+    """Starts with accelerations beyond the axis limits at a low speed: some make ruckig's
+    binding raise a ValueError for a result it does not name (-101); plan_ptp refuses them
+    as a PlanningError that says so, and plans the others."""
+    rng = np.random.default_rng(3)
+    lo = np.array([a.min_position for a in P.axes])
+    hi = np.array([a.max_position for a in P.axes])
+    vmax = np.array([a.max_velocity for a in P.axes])
+    amax = np.array([a.max_acceleration for a in P.axes])
+    refused = planned = 0
+    for trial in range(80):
+        q0 = lo + (hi - lo) * rng.uniform(0.2, 0.8, 7)
+        q1 = lo + (hi - lo) * rng.uniform(0.2, 0.8, 7)
+        v0 = vmax * rng.uniform(-0.9, 0.9, 7) if trial % 2 else None
+        a0 = amax * rng.uniform(-1.2, 1.2, 7) if v0 is not None else None
+        try:
+            plan_ptp(q0, q1, P, current_velocity=v0, current_acceleration=a0,
+                     speed=float(rng.uniform(0.1, 1.0)),
+                     synchronization=("time", "phase", "none")[trial % 3])
+            planned += 1
+        except PlanningError as exc:
+            refused += "ruckig could not plan the PTP" in str(exc)
+    assert refused >= 1 and planned >= 40

@@ -10,6 +10,7 @@ by ``speed``, acceleration by ``speed^2`` and jerk by ``speed^3``.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -134,6 +135,9 @@ def _profile_pieces(trajectory: Trajectory) -> list[tuple] | None:
     return out
 
 
+_UNNAMED_RESULTS = {-101: "ErrorTrajectoryDuration: longer than ruckig plans",
+                     -104: "ErrorZeroLimits"}
+"""ruckig results that its Python binding raises as ValueError instead of returning."""
 _F64 = np.dtype(float)
 _LIMIT_EPS = 1e-12  # as the kinematics' joint-limit check
 _LIMITS: dict[int, tuple] = {}
@@ -271,7 +275,7 @@ def _plan(start: list[float], target: list[float], p: RobotParams,
     if dt is not None:
         inp.duration_discretization = DurationDiscretization.Discrete
     traj = Trajectory(7)
-    res = _otg(dt).calculate(inp, traj)
+    res = _calculate(_otg(dt), inp, traj, "PTP")
     if res is not _WORKING and res is not _FINISHED:
         if res == Result.ErrorPositionalLimits:
             raise PlanningError("the PTP from the current motion would leave the joint range "
@@ -282,6 +286,18 @@ def _plan(start: list[float], target: list[float], p: RobotParams,
         raise PlanningError(f"ruckig could not plan the PTP ({res.name})")
     return PtpTrajectory._of(traj, traj.duration, np.array(target),
                              np.zeros(7) if target_velocity is None else np.array(tv))
+
+
+def _calculate(otg: Ruckig, inp: InputParameter, traj: Trajectory, what: str) -> Result:
+    """``otg.calculate(inp, traj)``; a result that ruckig's binding does not name (it raises
+    ValueError for it) is a PlanningError that names it."""
+    try:
+        return otg.calculate(inp, traj)
+    except ValueError as exc:
+        code = re.search(r"-?\d+", str(exc))
+        name = _UNNAMED_RESULTS.get(int(code.group()) if code else 0, str(exc))
+        raise PlanningError(f"ruckig could not plan the {what} from this state ({name})"
+                            ) from None
 
 
 def _resolve(values: list[float], frame: str, p: RobotParams, pcs: Frame | None,
@@ -367,7 +383,7 @@ def plan_velocity(current_position: np.ndarray, current_velocity: np.ndarray | N
                     else np.asarray(max_jerk, dtype=float).reshape(-1).tolist())
     inp.synchronization = _SYNC[synchronization]
     traj = Trajectory(7)
-    res = _OTG.calculate(inp, traj)
+    res = _calculate(_OTG, inp, traj, "velocity move")
     if res is not _WORKING and res is not _FINISHED:
         raise PlanningError(f"ruckig could not plan the velocity move ({res.name})")
     duration = traj.duration
