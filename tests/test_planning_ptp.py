@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -228,24 +229,36 @@ def test_a_plan_is_a_complete_frozen_trajectory() -> None:
         traj.duration = 1.0  # type: ignore[misc]
 
 
-def test_sample_is_ruckigs_at_time_bit_for_bit() -> None:
-    """The array evaluation of a PTP (the interpolator's batches) gives what ruckig's own
-    at_time gives at each time, to the last bit: from rest and from motion (ruckig's brake
-    first), all synchronizations, before the start and past the end (clamped)."""
-    rng = np.random.default_rng(3)
+_Start = tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None, str]
+
+
+def _random_starts(rng: np.random.Generator, trials: int, acc_share: float
+                   ) -> Iterator[_Start]:
+    """``(q0, q1, v0, a0, synchronization)`` for random PTPs: every second one from motion
+    (up to 0.9 of each axis's velocity limit, up to ``acc_share`` of its acceleration limit),
+    the three synchronizations in turn."""
     lo = np.array([a.min_position for a in P.axes])
     hi = np.array([a.max_position for a in P.axes])
     vmax = np.array([a.max_velocity for a in P.axes])
     amax = np.array([a.max_acceleration for a in P.axes])
-    checked = braked = 0
-    for trial in range(60):
+    for trial in range(trials):
         q0 = lo + (hi - lo) * rng.uniform(0.2, 0.8, 7)
         q1 = lo + (hi - lo) * rng.uniform(0.2, 0.8, 7)
-        v0 = vmax * rng.uniform(-0.9, 0.9, 7) if trial % 2 else None
-        a0 = amax * rng.uniform(-0.5, 0.5, 7) if trial % 3 == 0 and v0 is not None else None
+        moving = trial % 2 == 1
+        v0 = vmax * rng.uniform(-0.9, 0.9, 7) if moving else None
+        a0 = amax * rng.uniform(-acc_share, acc_share, 7) if moving else None
+        yield q0, q1, v0, a0, ("time", "phase", "none")[trial % 3]
+
+
+def test_sample_is_ruckigs_at_time_bit_for_bit() -> None:
+    """The array evaluation of a PTP (the interpolator's batches) gives what ruckig's own
+    at_time gives at each time, to the last bit: from rest and from motion (ruckig's brake
+    first), all synchronizations, before the start and past the end (clamped)."""
+    checked = braked = 0
+    for q0, q1, v0, a0, sync in _random_starts(np.random.default_rng(3), 60, 0.5):
         try:
             traj = plan_ptp(q0, q1, P, current_velocity=v0, current_acceleration=a0,
-                            speed=0.6, synchronization=("time", "phase", "none")[trial % 3])
+                            speed=0.6, synchronization=sync)
         except PlanningError:
             continue
         braked += any(prof.brake.duration > 0 for prof in traj.trajectory.profiles[0])
@@ -265,20 +278,11 @@ def test_a_start_ruckig_cannot_plan_from_is_a_planning_error() -> None:
     binding raise a ValueError for a result it does not name (-101); plan_ptp refuses them
     as a PlanningError that says so, and plans the others."""
     rng = np.random.default_rng(3)
-    lo = np.array([a.min_position for a in P.axes])
-    hi = np.array([a.max_position for a in P.axes])
-    vmax = np.array([a.max_velocity for a in P.axes])
-    amax = np.array([a.max_acceleration for a in P.axes])
     refused = planned = 0
-    for trial in range(80):
-        q0 = lo + (hi - lo) * rng.uniform(0.2, 0.8, 7)
-        q1 = lo + (hi - lo) * rng.uniform(0.2, 0.8, 7)
-        v0 = vmax * rng.uniform(-0.9, 0.9, 7) if trial % 2 else None
-        a0 = amax * rng.uniform(-1.2, 1.2, 7) if v0 is not None else None
+    for q0, q1, v0, a0, sync in _random_starts(rng, 80, 1.2):
         try:
             plan_ptp(q0, q1, P, current_velocity=v0, current_acceleration=a0,
-                     speed=float(rng.uniform(0.1, 1.0)),
-                     synchronization=("time", "phase", "none")[trial % 3])
+                     speed=float(rng.uniform(0.1, 1.0)), synchronization=sync)
             planned += 1
         except PlanningError as exc:
             refused += "ruckig could not plan the PTP" in str(exc)

@@ -171,8 +171,8 @@ class RangeMin:
     for the 21 tables of a 55k-node feed table, where this one is about 60 MB.)
     """
 
-    BLOCK_BITS = 4
-    BLOCK = 1 << BLOCK_BITS
+    BLOCK_BITS = fc.BLOCK_BITS
+    BLOCK = fc.BLOCK
     """Block length [values]."""
 
     def __init__(self, values: np.ndarray) -> None:
@@ -208,10 +208,6 @@ class RangeMin:
         self.fine_rows, self.coarse_rows, self.suffix = fine_rows, coarse_rows, suffix
         self.fine = [fine_rows[lev, :self.size - (1 << lev) + 1] for lev in range(n_fine)]
         self.coarse = [coarse_rows[lev, :size] for lev, size in enumerate(coarse_sizes)]
-        # scalar reads through memoryviews: Python floats as fast as from lists, no copies
-        self._fine = [lv.data for lv in self.fine]
-        self._coarse = [lv.data for lv in self.coarse]
-        self._suffix = self.suffix.data
 
     @staticmethod
     def stack(tables: list[RangeMin]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -226,7 +222,7 @@ class RangeMin:
         return fine, coarse, suffix
 
     def __getstate__(self) -> np.ndarray:
-        """Pickled as its values (memoryviews do not pickle; the tables are rebuilt)."""
+        """Pickled as its values (the tables are rebuilt)."""
         return self.fine[0]
 
     def __setstate__(self, values: np.ndarray) -> None:
@@ -257,30 +253,8 @@ class RangeMin:
         return out
 
     def query1(self, i: int, j: int) -> float:
-        """min(values[i..j]) for scalar indices, i <= j."""
-        if j == self.size - 1:
-            return self._suffix[i]
-        span = j - i + 1
-        k = span.bit_length() - 1
-        if k <= self.BLOCK_BITS:
-            lv = self._fine[k]
-            a: float = lv[i]
-            b: float = lv[j - (1 << k) + 1]
-            return a if a < b else b
-        top = self._fine[self.BLOCK_BITS]
-        a = top[i]
-        b = top[j - self.BLOCK + 1]
-        if b < a:
-            a = b
-        bi = (i + self.BLOCK - 1) >> self.BLOCK_BITS
-        bj = ((j + 1) >> self.BLOCK_BITS) - 1
-        k = (bj - bi + 1).bit_length() - 1
-        lv = self._coarse[k]
-        b = lv[bi]
-        if b < a:
-            a = b
-        b = lv[bj - (1 << k) + 1]
-        return a if a < b else b
+        """min(values[i..j]) for scalar indices, i <= j (the compiled cycle's own query)."""
+        return fc.range_min(self.fine_rows, self.coarse_rows, self.suffix, i, j)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -952,10 +926,10 @@ def _lowest_velocity(traj: Trajectory) -> float:
 class FeedStatus(IntEnum):
     """State of a :class:`FeedrateGenerator` after a cycle."""
 
-    MOVING = 0
-    HOLD = 1
+    MOVING = fc.MOVING
+    HOLD = fc.HOLD
     """Standing still before the end (override 0, pause or stop)."""
-    DONE = 2
+    DONE = fc.DONE
     """At the end of the path, at rest."""
 
 
