@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import math
 import threading
+import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
@@ -26,10 +27,13 @@ from typing import Any
 import zenoh
 
 from server.bus import keys
-from server.bus.zenoh_session import open_session
+from server.bus.zenoh_session import is_loopback, open_session
 
 JOG_RENEW_S = 0.05
 """How often :meth:`Agebot.jog` renews a held jog [s] (the cell stops after 200 ms without)."""
+DIRECT_LINK_WAIT_S = 0.5
+"""How long a new client waits for its direct link to the controller [s] (~10 ms when there
+is one) before it goes through the router instead."""
 LEASE_RENEW_S = 0.25
 """How often a held control lease is renewed [s]."""
 
@@ -72,12 +76,37 @@ class Agebot:
         self.robot_id = robot_id
         self.name = name
         self.timeout = timeout
-        self.session = open_session("client", connect=[connect], user=user, password=password)
+        direct = self._direct_session(connect) if user is None else None
+        self.session: zenoh.Session = direct or open_session(
+            "client", connect=[connect], user=user, password=password)
+        """A peer's session linked to the controller directly, or a client's of the router."""
         self._lease: str | None = None
         self._lease_stop = threading.Event()
         self._lease_thread: threading.Thread | None = None
 
     # -- plumbing -------------------------------------------------------------------------
+    def _direct_session(self, connect: str) -> zenoh.Session | None:
+        """A peer's session, if the controller's liveliness token reaches it within
+        :data:`DIRECT_LINK_WAIT_S`; else None (the caller opens a client's session).
+
+        The token comes with the controller's queryable, before the first query: directly,
+        where the controller of an open cell listens on this host (the router's gossip says
+        where), or through the router, where the controller is its client. It does not come
+        where the controller is a peer that this one cannot link to (behind a tunnel), or
+        when there is no controller yet: a router does not forward between two peers.
+        """
+        if not is_loopback(connect):
+            return None
+        session = open_session("peer", connect=[connect])
+        token = keys.controller_alive_key(self.robot_id)
+        deadline = time.monotonic() + DIRECT_LINK_WAIT_S
+        while time.monotonic() < deadline:
+            if any(r.ok is not None for r in session.liveliness().get(token, timeout=0.1)):
+                return session
+            time.sleep(0.01)
+        session.close()
+        return None
+
     def close(self) -> None:
         """Release control (if held) and close the session."""
         try:

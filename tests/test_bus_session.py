@@ -12,6 +12,7 @@ import zenoh
 from server.bus.zenoh_session import (
     SessionConfigError,
     free_tcp_endpoint,
+    is_loopback,
     make_config,
     open_session,
 )
@@ -27,6 +28,20 @@ def test_config_has_explicit_endpoints_and_no_multicast() -> None:
                       extra={"transport/unicast/max_links": 2})
     assert json.loads(cfg.get_json("transport/auth/usrpwd/user")) == "u"
     assert json.loads(cfg.get_json("transport/unicast/max_links")) == 2
+
+
+def test_loopback_endpoints() -> None:
+    for endpoint in ("tcp/127.0.0.1:7447", "tcp/localhost:7447", "tcp/[::1]:7447",
+                     "tcp/127.0.0.2:1", "udp/127.0.0.1:7447#iface=lo"):
+        assert is_loopback(endpoint), endpoint
+    for endpoint in ("tcp/0.0.0.0:7447", "tcp/192.168.1.20:7447", "tcp/[::]:7447",
+                     "tcp/robot.example:7447", "tcp/localhost.example:7447"):
+        assert not is_loopback(endpoint), endpoint
+
+
+def test_a_peer_fails_to_open_without_its_router() -> None:
+    with pytest.raises(zenoh.ZError, match="Connection refused"):
+        open_session("peer", connect=[free_tcp_endpoint()])
 
 
 def test_config_errors(tmp_path: Path) -> None:

@@ -88,8 +88,9 @@ class ApiService:
         self.lease = ControlLease(on_expire=self._lease_expired)
         self.handlers: dict[str, tuple[Handler, bool]] = {}
         """verb -> (handler, needs the lease)."""
-        self._state_json: tuple[int, str | None, str] | None = None
-        """(snapshot number, holder, JSON) of the last :meth:`state_json`."""
+        self._state_json: tuple[int, str | None, str, str] | None = None
+        """(snapshot number, holder, JSON, whole ``api/state`` reply) of the last
+        :meth:`state_json`."""
         self._register()
         self._prefix = keys.api_key(robot_id, "state").rsplit("/", 1)[0] + "/"
         # started by the queryable's Zenoh thread (SCHED_RR): the workers plan in CFS
@@ -146,7 +147,8 @@ class ApiService:
         self._pool.submit(self._answer, query, verb, raw)
 
     def _answer(self, query: zenoh.Query, verb: str, raw: bytes) -> None:
-        text = encode_reply(self.dispatch(verb, raw))
+        text = (self._state_reply(raw) if verb == "state" else None) \
+            or encode_reply(self.dispatch(verb, raw))
         try:
             query.reply(query.key_expr, text)
         finally:
@@ -198,17 +200,31 @@ class ApiService:
         Encoded once per snapshot and holder: the state publication and every ``api/state``
         query until the next snapshot (20 ms) send the same text.
         """
+        return self._encoded_state()[0]
+
+    def _state_reply(self, raw: bytes) -> str | None:
+        """The whole reply to an ``api/state`` query, as JSON text made once per snapshot and
+        holder; None for a payload that :meth:`dispatch` refuses (it says why)."""
+        try:
+            parse_payload(raw)
+        except ApiError:
+            return None
+        return self._encoded_state()[1]
+
+    def _encoded_state(self) -> tuple[str, str]:
+        """(the state as JSON text, the ``api/state`` reply that carries it)."""
         number, snapshot = self.ctl.numbered_state()
         holder = self.lease.holder()
         cached = self._state_json
         if cached is not None and cached[:2] == (number, holder):
-            return cached[2]
+            return cached[2], cached[3]
         state = {**(snapshot or self.ctl.call(self.ctl.state_payload)),
                  "control": {"holder": holder}}
         text = json.dumps(state, allow_nan=False, default=_json_default)
+        reply = encode_reply({"ok": True, "state": EncodedJson(text)})
         if snapshot:
-            self._state_json = (number, holder, text)
-        return text
+            self._state_json = (number, holder, text, reply)
+        return text, reply
 
     def v_alarms(self, payload: dict[str, Any]) -> dict[str, Any]:
         return {"alarms": self.ctl.numbered_state()[1].get("alarms", [])}

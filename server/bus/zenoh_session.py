@@ -10,6 +10,7 @@ scouting off unless asked for, and optional user/password authentication
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import re
 import socket
@@ -29,6 +30,13 @@ _ENDPOINT = re.compile(r"(tcp|udp|tls|quic|ws|unixsock-stream)/[^\s]+")
 class SessionConfigError(ValueError):
     """A session option is wrong; the message names it."""
 
+
+DIRECT_LINK_ENDPOINT = "tcp/127.0.0.1:0"
+"""Where the controller of an open cell on loopback listens as a Zenoh peer (a free port,
+announced by the router's gossip): a script in peer mode on the same host then links to the
+controller directly, one Zenoh hop instead of two through the router (``api/state`` p50
+0.63 -> 0.47 ms, session 20). A router does not forward between two peers, so this is only
+for a cell that nothing off this host can reach (docs/api.md, "Links")."""
 
 TX_QUEUE_BATCHES = 16
 """Batches a link's data-priority transmit queue holds (Zenoh's default is 2)."""
@@ -70,6 +78,11 @@ def make_config(mode: Mode = "client", *, listen: Sequence[str] = (),
     cfg.insert_json5("listen/endpoints", json.dumps(listen))
     cfg.insert_json5("connect/endpoints", json.dumps(connect))
     cfg.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast_scouting)))
+    if mode == "peer" and connect:
+        # as a client does: opening fails at once when the router is not there (a peer would
+        # otherwise open anyway and keep trying in the background)
+        cfg.insert_json5("connect/exit_on_failure", "true")
+        cfg.insert_json5("connect/timeout_ms", "0")
     # Zenoh's default is 2 batches per priority queue, waiting 1 ms for room before dropping:
     # seven express setpoint frames (one batch each) put at once lost the last five whenever
     # the transmit thread ran 1 ms late, measured as whole frames missing at th3..th7.
@@ -117,6 +130,19 @@ def free_port(host: str = "127.0.0.1") -> int:
 def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
     """``tcp/<host>:<port>`` with a port that is free now (tests and benchmarks)."""
     return f"tcp/{host}:{free_port(host)}"
+
+
+def is_loopback(endpoint: str) -> bool:
+    """Whether ``endpoint`` (``tcp/127.0.0.1:7447``, ``tcp/localhost:7447``,
+    ``tcp/[::1]:7447``) is an address of this host's loopback."""
+    _, _, address = endpoint.partition("/")
+    host = address.rsplit(":", 1)[0].strip("[]").split("#", 1)[0]
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 def _endpoints(name: str, values: Sequence[str]) -> list[str]:

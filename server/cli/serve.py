@@ -37,11 +37,14 @@ from server.bus.realtime import (
     realtime_zenoh_threads,
 )
 from server.bus.security import acl_config, credentials_for, load_profile, write_dictionary
-from server.bus.zenoh_session import open_session
+from server.bus.zenoh_session import (
+    DEFAULT_ENDPOINT,
+    DIRECT_LINK_ENDPOINT,
+    is_loopback,
+    open_session,
+)
 from server.cli.lifetime import SUPERVISOR_ENV
 from server.controller.trace import add_trace_arguments
-
-DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
 
 def add_cell_arguments(parser: argparse.ArgumentParser) -> None:
@@ -109,6 +112,13 @@ class Supervisor:
     def endpoints(self) -> list[str]:
         return list(self.args.connect or self.args.listen or [DEFAULT_ENDPOINT])
 
+    def direct_link(self) -> bool:
+        """Whether scripts on this host may link to the controller directly: an open cell whose
+        embedded router only listens on loopback (a router does not forward between peers, so
+        a peer elsewhere could not reach a controller that is a peer on loopback)."""
+        a = self.args
+        return not a.secure and not a.connect and all(map(is_loopback, self.endpoints()))
+
     def _child_argv(self, command: str, *extra: str) -> list[str]:
         a = self.args
         argv = [sys.executable, "-m", "server.cli", command, "--robot-id", a.robot_id]
@@ -135,6 +145,8 @@ class Supervisor:
             self.router = open_session("router", listen=self.endpoints(), **router_options)
             note = "with user/password authentication and ACL" if secure else \
                 "OPEN: no authentication (loopback default; use --secure to lock it)"
+            if self.direct_link():
+                note += "; scripts on this host link to the controller directly"
             print(f"agebot: Zenoh router on {', '.join(self.endpoints())}, {note}", flush=True)
         self.session = open_session("client", connect=self.endpoints(), **credentials)
         # a channel, served by a thread of its own in CFS: a restart starts a process (tens of
@@ -154,6 +166,8 @@ class Supervisor:
                  "--trace-budget-mb", repr(a.trace_budget_mb)]
         if a.cell:
             extra += ["--cell", a.cell]
+        if self.direct_link():
+            extra += ["--direct-link", DIRECT_LINK_ENDPOINT]
         self.children["controller"] = Child("controller", self._child_argv("controller", *extra))
         if not a.no_drives:
             params, _ = load_robot_config(a.config)

@@ -30,7 +30,7 @@ from server.api.validate import ApiError
 from server.bus import keys
 from server.bus.config import load_cell_config, load_robot_config
 from server.bus.realtime import fix_mmap_threshold, quiet_gc, realtime_zenoh_threads
-from server.bus.zenoh_session import open_session
+from server.bus.zenoh_session import DEFAULT_ENDPOINT, open_session
 from server.cli.lifetime import watch_supervisor
 from server.controller.controller import STATE_PERIOD_S, Controller
 from server.controller.drive_link import DriveBus, DriveLink
@@ -49,6 +49,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--data-dir", default="data")
     parser.add_argument("--virtual-time", action="store_true")
     parser.add_argument("--secure", default=None)
+    parser.add_argument("--direct-link", default=None, metavar="ENDPOINT",
+                        help="also listen on ENDPOINT as a Zenoh peer, so that scripts on this "
+                        "host link to the controller directly (serve: open cell on loopback)")
     add_trace_arguments(parser)
     parser.add_argument("--no-run-traces", action="store_true",
                         help="keep no 2 kHz trace file of recipe runs, only each run's trace "
@@ -75,11 +78,14 @@ class ControllerProcess:
             from server.bus.security import credentials_for, load_profile
 
             credentials = credentials_for(load_profile(Path(args.secure)), "controller")
+        # a peer with --direct-link (scripts on this host link to it, one hop less); else a
+        # client of the router (a secure cell's access control sees all it sends and gets)
+        direct = [args.direct_link] if args.direct_link and not args.secure else []
         # the loop thread gets SCHED_FIFO of its own, the API's workers stay in CFS
         with realtime_zenoh_threads(20, enabled=not args.virtual_time):
-            self.session = open_session("client",
-                                        connect=args.connect or ["tcp/127.0.0.1:7447"],
-                                        **credentials)
+            self.session = open_session("peer" if direct else "client",
+                                        connect=args.connect or [DEFAULT_ENDPOINT],
+                                        listen=direct, **credentials)
         self.store = Store(Path(args.data_dir))
         interrupted = self.store.mark_interrupted_runs()
         self.store.audit("controller_start", who="controller",

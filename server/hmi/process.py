@@ -14,11 +14,10 @@ from pathlib import Path
 from typing import Any
 
 from server.bus.realtime import make_background
+from server.bus.zenoh_session import DEFAULT_ENDPOINT
 from server.cli.lifetime import watch_supervisor
 from server.hmi.app import run_hmi
 from server.hmi.link import agebot_factory
-
-DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
 
 def build_parser() -> argparse.ArgumentParser:
