@@ -158,14 +158,19 @@ class ControllerProcess:
         sys.setswitchinterval(0.001)  # a planning API thread yields the GIL to the loop often
         self.controller.start()
         made = self.controller.snapshot_made
+        published = -1
         while not self.stop_event.is_set():
             # each snapshot is published as soon as the loop made it (a timer of its own
-            # would add up to one period to the state's age); without one, the last is sent
-            # again every period, so that watchers still see a cell whose loop stalled
-            made.wait(STATE_PERIOD_S)
+            # would add up to one period to the state's age); when none comes for 1.5 periods
+            # the last is sent again, so that watchers still see a cell whose loop stalled (a
+            # wait of one period sent a third of the snapshots twice: the loop makes one
+            # every 20-24 ms, at its wake-ups)
+            fresh = made.wait(1.5 * STATE_PERIOD_S)
             made.clear()
-            if self.controller.numbered_state()[1]:
+            number, snapshot = self.controller.numbered_state()
+            if snapshot and (number != published or not fresh):
                 self._state_pub.put(self.api.state_json())
+                published = number
         return 0
 
     def close(self) -> None:

@@ -98,6 +98,9 @@ def test_state_publication_rate_and_schema(robot: Agebot) -> None:
     sub.close()
     assert len(got) >= 20, f"only {len(got)} state messages in 1 s"
     jsonschema.validate(got[-1], schema("state.json"))
+    # each snapshot once (only a loop that stalls 30 ms has its last one sent again)
+    distinct = len({m["t"] for m in got})
+    assert distinct >= 0.9 * len(got), f"{len(got)} messages, {distinct} snapshots"
 
 
 def test_bad_json_unknown_verb_and_nan(robot: Agebot) -> None:
