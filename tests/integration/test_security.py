@@ -37,6 +37,8 @@ def cell(tmp_path_factory: pytest.TempPathFactory):
 
 def test_serve_says_it_is_locked(cell: Cell) -> None:
     assert "with user/password authentication and ACL" in cell.log()
+    # the controller stays the router's client: nothing bypasses the access control
+    assert "link to the controller directly" not in cell.log()
 
 
 def test_wrong_password_cannot_connect(cell: Cell) -> None:
