@@ -32,8 +32,8 @@ from server.bus.zenoh_session import is_loopback, open_session
 JOG_RENEW_S = 0.05
 """How often :meth:`Agebot.jog` renews a held jog [s] (the cell stops after 200 ms without)."""
 DIRECT_LINK_WAIT_S = 0.5
-"""How long a new client waits for its direct link to the controller [s] (~10 ms when there
-is one) before it goes through the router instead."""
+"""How long a new client, as a peer, waits for the controller's liveliness token [s] (~10 ms
+with a direct link) before it connects as the router's client instead."""
 LEASE_RENEW_S = 0.25
 """How often a held control lease is renewed [s]."""
 
@@ -65,7 +65,9 @@ class Agebot:
         connect: Zenoh endpoint of a router of the line.
         robot_id: which robot (``agebot/<robot_id>/...``).
         name: how this client is shown as control holder and in the audit log.
-        user: Zenoh user name when the cell runs with ``--secure``.
+        user: Zenoh user name when the cell runs with ``--secure`` (then always the router's
+            client; without one, on a loopback endpoint, a peer linked to the controller
+            directly where the cell allows it: docs/api.md "Links").
         password: Zenoh password when the cell runs with ``--secure``.
         timeout: how long to wait for a reply [s].
     """
@@ -89,11 +91,11 @@ class Agebot:
         """A peer's session, if the controller's liveliness token reaches it within
         :data:`DIRECT_LINK_WAIT_S`; else None (the caller opens a client's session).
 
-        The token comes with the controller's queryable, before the first query: directly,
-        where the controller of an open cell listens on this host (the router's gossip says
-        where), or through the router, where the controller is its client. It does not come
-        where the controller is a peer that this one cannot link to (behind a tunnel), or
-        when there is no controller yet: a router does not forward between two peers.
+        The token comes with the controller's queryable, so the first query has its route:
+        directly, where the controller of an open cell listens on this host (the router's
+        gossip says where), or through the router, where the controller is its client. It
+        does not come before the controller is up, nor where the controller is a peer that
+        this one cannot link to (through a tunnel): a router does not forward between peers.
         """
         if not is_loopback(connect):
             return None
