@@ -9,6 +9,7 @@ kind a script in another language opens (peer mode is Zenoh's default).
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import pytest
@@ -31,6 +32,7 @@ def _state_by_plain_zenoh(cell: Cell, mode: str) -> dict:
         for _ in range(100):  # a new peer's routes come with its links (a few ms)
             for reply in session.get(keys.api_key(cell.robot_id, "state"), timeout=2.0):
                 return dict(json.loads(reply.ok.payload.to_bytes()))
+            time.sleep(0.01)  # no route yet: the get ended at once
         raise AssertionError(f"no reply to a {mode}'s api/state")
     finally:
         session.close()
