@@ -80,3 +80,42 @@ def test_the_speed_limit_in_closed_form_is_the_bisections(monkeypatch: pytest.Mo
     assert np.abs(closed.vel_lim / bisected.vel_lim - 1.0).max() <= 1e-8
     # the curvature holds the speed under the programmed 1 m/s (the limits bind)
     assert closed.vel_lim.min() < 0.6 * closed.vel_lim.max()
+
+
+def _dip(n1: int = 1001, c: int = 700) -> tuple[np.ndarray, int]:
+    u = np.full(n1, 1.0)
+    u[c] = 0.3
+    return u, c
+
+
+def test_the_brake_envelope_keeps_under_the_exact_brake_with_constant_limits() -> None:
+    # with the same limits everywhere the fastest brake is in closed form: B stays under it
+    # (every brake it promises exists) and within 3 % of it; the end brake is exact
+    ds, u, (a_max, j_max) = 1e-3, _dip()[0], (2.0, 20.0)
+    c = _dip()[1]
+    b = feedrate.level_brake_envelope([(u, np.full(u.size, a_max), np.full(u.size, j_max))],
+                                      (1.0,), ds, 0.0)
+    before = np.minimum(feedrate.speed_for_distance((c - np.arange(c)) * ds, 0.3, a_max,
+                                                    j_max), 1.0)
+    assert np.all(b[:c] <= before * (1.0 + 1e-12))
+    assert np.all(b[:c] >= 0.97 * before)
+    assert b[c] <= 0.3
+    after = np.arange(c + 1, u.size - 1)
+    end = np.minimum(feedrate.speed_for_distance((u.size - 1 - after) * ds, 0.0, a_max, j_max),
+                     1.0)
+    np.testing.assert_allclose(b[after], end, rtol=1e-8)
+    assert b[-1] == 0.0
+
+
+def test_low_limits_at_a_corner_hold_only_the_part_of_a_brake_in_it() -> None:
+    # a corner whose own limits are low (the axes' y''' v^3 takes most of the jerk there):
+    # a brake towards it keeps the high limits until it gets there, so 200 mm before it B is
+    # well above a brake with the corner's limits all the way (the envelope before session 21)
+    ds, (u, c) = 1e-3, _dip()
+    acc, jerk = np.full(u.size, 2.0), np.full(u.size, 20.0)
+    acc[c - 30:c + 5], jerk[c - 30:c + 5] = 0.6, 4.0
+    b = feedrate.level_brake_envelope([(u, acc, jerk)], (1.0,), ds, 0.0)
+    low_all_the_way = float(feedrate.speed_for_distance(0.2, 0.3, 0.6, 4.0))
+    high_all_the_way = float(feedrate.speed_for_distance(0.2, 0.3, 2.0, 20.0))
+    assert 1.3 * low_all_the_way < b[c - 200] < high_all_the_way
+    assert b[c] <= 0.3

@@ -13,6 +13,9 @@ degree of freedom, ``tests/test_planning_feed_cycle.py`` checks it against rucki
 form: an optional brake of an acceleration above the limit, a jerk ramp to the peak
 acceleration, a plateau at the limit when needed, and the ramp back to zero.
 
+The look-ahead envelope B that the cycle keeps to is made here too, at planning time
+(:func:`brake_curves`: a brake into every node of the table, integrated backwards node by node).
+
 Compiled on first use and cached on disk next to this file (numba's ``cache=True``, as
 Python's own ``__pycache__``); ``make`` warms the cache when it installs the project.
 """
@@ -468,6 +471,131 @@ def feed_cycles(st: np.ndarray, par: np.ndarray, u: np.ndarray, b: np.ndarray,
     return k, END_LIMIT, target
 
 
+# ---------------------------------------------------------------------------------------------
+# the look-ahead envelope B (planning: feedrate.level_brake_envelope)
+
+
+@_compiled
+def _level_of(speeds: np.ndarray, v: float, top: int) -> int:
+    """Lowest speed level that holds ``v`` (the top one above them all)."""
+    lv = int(np.searchsorted(speeds, v * (1.0 - 1e-9)))
+    return lv if lv < top else top
+
+
+@_compiled
+def _brake_entry(speeds: np.ndarray, top: int, jerk: np.ndarray, jerk_f, jerk_c, jerk_s,
+                 acc_f, acc_c, acc_s, ds: float, y: int, v: float, a: float
+                 ) -> tuple[bool, float, float]:
+    """The ``a = 0`` state ``(x_e [m], v_e [m/s])`` whose jerk ramp (at the lowest jerk limit
+    on its way, of the level of ``v_e``) ends at node y in ``(v, a < 0)``; False when the ramp
+    would start before the path or break the acceleration limit on its way."""
+    je = jerk[_level_of(speeds, v, top), y]
+    for _ in range(6):
+        ve = v + 0.5 * a * a / je
+        lve = _level_of(speeds, ve, top)
+        tau = -a / je
+        xe = y * ds - (ve * tau - je * tau * tau * tau / 6.0)
+        if xe < 0.0:
+            return False, 0.0, 0.0
+        i0 = int(xe / ds)
+        jm = range_min(jerk_f[lve], jerk_c[lve], jerk_s[lve], i0, y)
+        if jm >= je * (1.0 - 1e-12):
+            if -a > range_min(acc_f[lve], acc_c[lve], acc_s[lve], i0, y):
+                return False, 0.0, 0.0
+            return True, xe, ve
+        je = jm
+    return False, 0.0, 0.0
+
+
+@_compiled
+def brake_curves(u: np.ndarray, speeds: np.ndarray, acc: np.ndarray, jerk: np.ndarray,
+                 acc_f, acc_c, acc_s, jerk_f, jerk_c, jerk_s, ds: float, v_end: float,
+                 end_brake: np.ndarray, out: np.ndarray) -> None:
+    """B(s) into ``out``: the highest speed at each node from which, at zero acceleration, a
+    jerk-limited brake keeps every U ahead and reaches ``v_end`` at the end.
+
+    Per node c (its U, or ``v_end`` at the end) the fastest brake that ends there at zero
+    acceleration is integrated backwards node by node with the limits of the node it passes
+    and of the speed level of its speed there (``acc``, ``jerk``: levels x nodes; the range
+    minima of the same for the entry ramps): the deceleration grows at the jerk limit over
+    each cell's time (taken at the cell's higher speed) up to the acceleration limit (of the
+    level its entry would start at), the speed with the cell's lower deceleration, so that
+    the curve lies under the exact one. A node x ahead of it at zero acceleration is safe up
+    to the speed of an entry ramp that starts at or after x and joins the curve
+    (:func:`_brake_entry`); B is the lowest over all c. A curve ends where it rises above
+    every U before it (it binds nowhere there) or above the U of the node it reaches (that
+    node's own curve lies under it from there). At the end, ``end_brake`` (the closed-form
+    brake with the lowest limits to the end) is taken where it is higher: the curve starts
+    from rest there, where a first entry needs a few nodes.
+    """
+    n1 = u.shape[0]
+    top = speeds.shape[0] - 1
+    u_before = np.empty(n1)  # the highest U up to each node
+    m = 0.0
+    for i in range(n1):
+        m = u[i] if u[i] > m else m
+        u_before[i] = m
+        out[i] = u[i]
+    for c in range(n1 - 1, 0, -1):
+        w = u[c]
+        if c == n1 - 1 and v_end < w:
+            w = v_end
+        if w < out[c]:
+            out[c] = w
+        v, a = w, 0.0
+        v_entry = w  # the last valid entry's speed; it holds for the nodes up to xp
+        xp = c - 1
+        y = c
+        while y > 0:
+            if v <= 1e-9:  # from rest (the end): the exact jerk ramp over the cell
+                jc = jerk[0, y] if jerk[0, y] < jerk[0, y - 1] else jerk[0, y - 1]
+                ac = acc[0, y] if acc[0, y] < acc[0, y - 1] else acc[0, y - 1]
+                t = (6.0 * ds / jc) ** (1.0 / 3.0)
+                if jc * t <= ac:
+                    v_new, a_new = 0.5 * jc * t * t, -jc * t
+                else:
+                    ta = ac / jc
+                    va = 0.5 * jc * ta * ta
+                    v_new = math.sqrt(va * va + 2.0 * ac * (ds - jc * ta ** 3 / 6.0))
+                    a_new = -ac
+            else:
+                v_new = math.sqrt(v * v - 2.0 * a * ds)
+                v_hi = v_new
+                a_new = a
+                for _ in range(3):
+                    lv = _level_of(speeds, v_hi, top)
+                    jc = jerk[lv, y] if jerk[lv, y] < jerk[lv, y - 1] else jerk[lv, y - 1]
+                    a_new = a - jc * ds / v_hi
+                    lve = _level_of(speeds, v_new + 0.5 * a_new * a_new / jc, top)
+                    ac = acc[lve, y] if acc[lve, y] < acc[lve, y - 1] else acc[lve, y - 1]
+                    if a_new < -ac:
+                        a_new = -ac
+                    v_hi = math.sqrt(v * v - 2.0 * a_new * ds)
+            y -= 1
+            v, a = v_new, a_new
+            if v > u_before[y] or v > u[y] * (1.0 + 1e-12):
+                break
+            if a >= 0.0:
+                continue
+            ok, xe, ve = _brake_entry(speeds, top, jerk, jerk_f, jerk_c, jerk_s, acc_f, acc_c,
+                                      acc_s, ds, y, v, a)
+            if not ok:
+                continue
+            while xp >= 0 and xp * ds > xe:
+                lim = end_brake[xp] if c == n1 - 1 and end_brake[xp] > v_entry else v_entry
+                if lim < out[xp]:
+                    out[xp] = lim
+                xp -= 1
+            v_entry = ve
+        # the nodes between the last valid entry and where the curve ended: they coast to
+        # that entry
+        while xp >= y:
+            lim = end_brake[xp] if c == n1 - 1 and end_brake[xp] > v_entry else v_entry
+            if lim < out[xp]:
+                out[xp] = lim
+            xp -= 1
+
+
 def warm_up() -> None:
     """Load the compiled cycle now (from numba's cache, or compile it: ~20 s once), not in
     the first cycle of the first CP block (a process pays ~0.2 s for the load)."""
@@ -484,3 +612,6 @@ def warm_up() -> None:
     feed_cycles(st, par, u, u.copy(), speeds, fine, coarse, suffix, fine, coarse, suffix,
                 fine[0], coarse[0], suffix[0], out[0], out[1], out[2], 8, math.inf, False)
     stop_distance(0.1, 1.0, 10.0)
+    b = np.empty(n + 1)
+    brake_curves(u, np.array([np.inf]), fine[:, 0], fine[:, 0], fine, coarse, suffix, fine,
+                 coarse, suffix, 0.001, 0.0, np.zeros(n + 1), b)

@@ -21,13 +21,12 @@ the plan gives the path speed-dependent limits:
   j_max``, A no longer than ``ramp_time`` ramps of J). A_l is walked backwards so that the
   acceleration can always come down in time at the lowest J a ramp meets. The top level's
   limits (valid at every speed up to U) are ``acc_lim`` A(s) and ``jerk_lim`` J(s);
-- ``brake`` B(s): the look-ahead envelope. From ``(s, v <= B(s), a = 0)`` a time-optimal
-  jerk-limited brake of some level l (its speeds under w_l, the lowest A_l and J_l on its way)
-  reaches every U ahead in time and stops at the end. It is exact for that brake model
-  (closed-form brake distances, on a 4x coarser grid with cell minima, refined conservatively;
-  the end exactly). Brakes are then chained: one may end at any node ahead at that node's B
-  with zero acceleration, whatever level B has there, so a slow stretch with low limits (a
-  tight corner) costs its low A and J only once the feed is in it;
+- ``brake`` B(s): the look-ahead envelope. From ``(s, v <= B(s), a = 0)`` a jerk-limited
+  brake reaches every U ahead in time and stops at the end. The fastest brake into each node
+  is integrated backwards with the limits of every node it passes, at the speed level of its
+  speed there (compiled: ``_feed_cycle.brake_curves``), so a slow stretch with low limits (a
+  tight corner) costs its low A and J only in the part of a brake that is in it; with the
+  same limits everywhere B is within 3 % under the closed-form brake;
 - the reserve is the one of ``FeedMargins.reserves`` whose feed is fastest (simulated on a
   2 ms cycle).
 
@@ -315,129 +314,40 @@ def speed_for_distance(d: np.ndarray | float, w: np.ndarray | float,
     return w + np.maximum(dv, 0.0) * (1.0 - 1e-9)
 
 
-def _brake_pass(ue: np.ndarray, acc: np.ndarray, jerk: np.ndarray, h: float,
-                b0: np.ndarray | None = None) -> np.ndarray:
-    """One pass over the node pairs ``i < k`` of a grid with step ``h``.
-
-    Without ``b0``: the direct envelope, the highest speed at node i from which a brake (with
-    the lowest A and J between i and k) reaches every ``ue[k]`` by node k. With ``b0`` (a valid
-    envelope): ``b0`` raised by chaining, as a brake may also end at any node k ahead at
-    ``b0[k]`` with zero acceleration (from where ``b0``'s own brake goes on), if it honours
-    every ``ue`` up to k with the lowest limits up to k only. So a slow stretch with low limits
-    (a tight corner) costs its own low limits only once the feed is in it.
-    """
-    n1 = ue.size
-    a_min, j_min = float(acc.min()), float(jerk.min())
-    reach = stop_distance(float(ue.max()), a_min, j_min)
-    width = int(min(n1 - 1, math.ceil(reach / h) + 2))
-    pref = ue.copy()
-    best = None if b0 is None else b0.copy()
-    # the nodes i still open, with the lowest limits between i and i + k: a node closes when
-    # no brake of k or more steps can change it any more (the others cost nothing)
-    idx = np.arange(n1)
-    a_w = acc.copy()
-    j_w = jerk.copy()
-    for k in range(1, width + 1):
-        open_ = idx < n1 - k
-        if best is None:  # no brake of k steps or more ends under this, at any limits
-            floor = float(speed_for_distance(k * h, 0.0, a_min, j_min))
-            open_ &= pref[idx] > floor * (1.0 - 1e-9)
-        else:  # pref only falls and best only rises: a chained brake cannot beat best
-            open_ &= pref[idx] > best[idx]
-        if not open_.all():
-            idx, a_w, j_w = idx[open_], a_w[open_], j_w[open_]
-            if idx.size == 0:
-                break
-        ahead = idx + k
-        a_w = np.minimum(a_w, acc[ahead])
-        j_w = np.minimum(j_w, jerk[ahead])
-        here = np.minimum(pref[idx], speed_for_distance(k * h, ue[ahead], a_w, j_w))
-        pref[idx] = here
-        if best is not None and b0 is not None:
-            cand = np.minimum(here, speed_for_distance(k * h, b0[ahead], a_w, j_w))
-            best[idx] = np.maximum(best[idx], cand)
-    return pref if best is None else best
-
-
-CHAIN_PASSES = 2
-"""Chaining passes of :func:`_brake_pass` over the look-ahead envelope [-]."""
-
 Level = tuple[np.ndarray, np.ndarray, np.ndarray]
 """A speed level of the feed: ``(U_l, A_l, J_l)`` per node, the speed band and the path
 acceleration and jerk limits valid at every speed up to ``U_l``."""
 
 
-def brake_envelope(u_lim: np.ndarray, acc: np.ndarray, jerk: np.ndarray, ds: float,
-                   v_end: float = 0.0, coarse: int = 4, chain: int = CHAIN_PASSES
-                   ) -> np.ndarray:
-    """B(s) of one speed level (see :func:`level_brake_envelope`)."""
-    return level_brake_envelope([(u_lim, acc, jerk)], ds, v_end, coarse, chain)
-
-
-def level_brake_envelope(levels: list[Level], ds: float, v_end: float = 0.0, coarse: int = 4,
-                         chain: int = CHAIN_PASSES) -> np.ndarray:
+def level_brake_envelope(levels: list[Level], speeds: tuple[float, ...], ds: float,
+                         v_end: float = 0.0) -> np.ndarray:
     """B(s): highest speed at zero acceleration that can still honour U ahead and the end.
 
-    Each level l brakes with its own limits ``A_l``, ``J_l`` and must keep under its band
-    ``U_l``; B is the highest over the levels. For every pair of nodes ``i < c`` the brake from
-    node i must reach ``U_l(c)`` by node c with the lowest acceleration and jerk limits between
-    them, and ``v_end`` at the last node. The speed limits are handled on a grid ``coarse``
-    times coarser with cell minima (then refined conservatively); the end exactly. ``chain``
-    passes of :func:`_brake_pass` then raise it where a brake of any level may end in front of
-    a slow stretch (on the envelope of any level there).
+    ``levels`` are the speed levels (the last one's band is U), ``speeds`` their top speeds
+    (rising; the last is taken as unbounded). A brake uses, at each node it passes, the
+    limits of that node and of the level of its speed there, so a tight corner's low limits
+    cost only the part of a brake that is in it (``_feed_cycle.brake_curves``, backwards from
+    every node). At the end the closed-form brake with the lowest limits of each level to the
+    end is a floor.
     """
-    n1 = levels[0][0].size
+    u = np.ascontiguousarray(levels[-1][0], dtype=float)
+    n1 = u.size
+    tops = np.array([*speeds[:-1], math.inf], dtype=float)
     dist = (n1 - 1 - np.arange(n1)) * ds
-    ends = []
-    for u_l, a_l, j_l in levels:
-        # the end: exact, with the lowest limits from each node to the end
+    end_brake = np.zeros(n1)
+    for (u_l, a_l, j_l), w in zip(levels, tops, strict=True):
         a_suf = np.minimum.accumulate(a_l[::-1])[::-1]
         j_suf = np.minimum.accumulate(j_l[::-1])[::-1]
-        ends.append(speed_for_distance(dist, min(v_end, float(u_l[-1])), a_suf, j_suf))
-    if coarse <= 1 or n1 < 8 * coarse:
-        direct = [np.minimum(_brake_pass(u_l, a_l, j_l, ds), e)
-                  for (u_l, a_l, j_l), e in zip(levels, ends, strict=True)]
-        b_f = np.maximum.reduce(direct)
-        for _ in range(chain):
-            b_f = np.maximum.reduce([b_f] + [
-                np.minimum(_brake_pass(u_l, a_l, j_l, ds, b_f), e)
-                for (u_l, a_l, j_l), e in zip(levels, ends, strict=True)])
-        return b_f
-    nc = (n1 - 1 + coarse - 1) // coarse
-    pad = nc * coarse + 1 - n1
-    cells = []
-    for u_l, a_l, j_l in levels:
-        up = np.r_[u_l, np.full(pad, u_l[-1])]
-        ap = np.r_[a_l, np.full(pad, a_l[-1])]
-        jp = np.r_[j_l, np.full(pad, j_l[-1])]
-        # coarse node c (fine node c * coarse) stands for the cell of fine nodes
-        # (c - 1) * coarse + 1 .. c * coarse, whose lowest U is put at its start
-        cells_u = np.r_[up[0], up[1:].reshape(nc, coarse).min(axis=1)]
-        cells_a = np.r_[ap[0], ap[1:].reshape(nc, coarse).min(axis=1)]
-        cells_j = np.r_[jp[0], jp[1:].reshape(nc, coarse).min(axis=1)]
-        # limits of a coarse interval: the lower of its two cells
-        lim_a = np.minimum(cells_a, np.r_[cells_a[1:], cells_a[-1]])
-        lim_j = np.minimum(cells_j, np.r_[cells_j[1:], cells_j[-1]])
-        cells.append((cells_u, cells_a, cells_j, lim_a, lim_j))
-    h = coarse * ds
-    # the coarse brakes also stop at the end (so that a chained brake may end anywhere)
-    targets = [np.r_[cu[:-1], min(float(cu[-1]), v_end)] for cu, _, _, _, _ in cells]
-    b_c = np.maximum.reduce([_brake_pass(tu, c[3], c[4], h)
-                             for tu, c in zip(targets, cells, strict=True)])
-    for _ in range(chain):
-        b_c = np.maximum.reduce([b_c] + [_brake_pass(tu, c[3], c[4], h, b_c)
-                                         for tu, c in zip(targets, cells, strict=True)])
-    # refine: from fine node i, reach the next coarse node's envelope by it, under the cell's U
-    i = np.arange(n1)
-    c_next = np.minimum((i + coarse - 1) // coarse, nc)
-    d = (c_next * coarse - i) * ds
-    brake = np.maximum.reduce([
-        np.minimum.reduce([u_l, cu[c_next], e,
-                           speed_for_distance(d, b_c[c_next], ca[c_next], cj[c_next])])
-        for (u_l, _, _), (cu, ca, cj, _, _), e in zip(levels, cells, ends, strict=True)])
-    on_node = c_next * coarse == i
-    brake[on_node] = np.minimum(brake[on_node], b_c[c_next[on_node]])
-    return brake
+        end_brake = np.maximum(end_brake, np.minimum(
+            speed_for_distance(dist, min(v_end, float(u_l[-1])), a_suf, j_suf), w))
+    acc = np.ascontiguousarray(np.stack([lv[1] for lv in levels]), dtype=float)
+    jerk = np.ascontiguousarray(np.stack([lv[2] for lv in levels]), dtype=float)
+    acc_tables = RangeMin.stack([RangeMin(row) for row in acc])
+    jerk_tables = RangeMin.stack([RangeMin(row) for row in jerk])
+    out = np.empty(n1)
+    fc.brake_curves(u, tops, acc, jerk, *acc_tables, *jerk_tables, float(ds), float(v_end),
+                    end_brake, out)
+    return out * (1.0 - 1e-9)
 
 
 @dataclass(frozen=True, eq=False)
@@ -861,8 +771,8 @@ def build_table(path: GeometricPath, p: RobotParams = DEFAULT_PARAMS, elbow: int
             acc_f = np.asarray(acc_l)
             acc_f = np.minimum(acc_f, np.r_[acc_f[0], acc_f[:-1]])
             levels.append((w, acc_f, jerk))
-        brake = level_brake_envelope(levels, ds, v_end)
         speeds = tuple(frac * u_top for frac in m.levels)
+        brake = level_brake_envelope(levels, speeds, ds, v_end)
         est = _time_estimate(brake, speeds, [lv[1] for lv in levels], ds, v_start)
         return est + float(np.median(levels[0][1] / levels[0][2])), (u, levels, brake)
 
@@ -1228,7 +1138,6 @@ __all__ = [
     "GeometricPath",
     "PathTable",
     "RangeMin",
-    "brake_envelope",
     "build_table",
     "fd_derivatives",
     "quintic_coefficients",
