@@ -9,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig
 
+from agebot_core.planning import _feed_cycle as fc
 from agebot_core.planning._feed_cycle import range_min, stop_distance, velocity_step
 from agebot_core.planning.feedrate import RangeMin
 
@@ -81,3 +82,10 @@ def test_stop_distance_is_the_brakes_travel() -> None:
     assert stop_distance(1.0, 2.0, 40.0) == 0.5 * 1.0 * (1.0 / 2.0 + 2.0 / 40.0)
     assert stop_distance(0.05, 2.0, 40.0) == 0.05 * math.sqrt(0.05 / 40.0)
     assert stop_distance(0.0, 2.0, 40.0) == 0.0
+
+
+def test_the_brake_envelope_releases_the_gil_while_it_runs() -> None:
+    # a controller plans moves in a thread beside its 2 kHz loop: the envelope of a long
+    # block takes hundreds of ms (429 ms of GIL for 100k nodes when it held it, session 21)
+    assert fc.brake_curves.targetoptions.get("nogil") is True
+    assert fc.feed_cycles.targetoptions.get("nogil") is not True  # the loop's own cycle

@@ -36,6 +36,12 @@ def _compiled(fn: _F) -> _F:
     """``numba.njit(cache=True)``, typed as the Python function it compiles."""
     return cast(_F, numba.njit(cache=True)(fn))
 
+
+def _compiled_nogil(fn: _F) -> _F:
+    """:func:`_compiled`, releasing the GIL while it runs: for planning work that may take
+    tens of ms in a process whose 2 kHz loop needs the GIL (a controller planning a move)."""
+    return cast(_F, numba.njit(cache=True, nogil=True)(fn))
+
 # slots of the generator's state vector
 S, V, A, OVERRIDE, STOPPING, JERK, SLOW, FINAL_WAIT, STATUS = range(9)
 STATE_SIZE = 9
@@ -507,7 +513,7 @@ def _brake_entry(speeds: np.ndarray, top: int, jerk: np.ndarray, jerk_f, jerk_c,
     return False, 0.0, 0.0
 
 
-@_compiled
+@_compiled_nogil
 def brake_curves(u: np.ndarray, speeds: np.ndarray, acc: np.ndarray, jerk: np.ndarray,
                  acc_f, acc_c, acc_s, jerk_f, jerk_c, jerk_s, ds: float, v_end: float,
                  end_brake: np.ndarray, out: np.ndarray) -> None:
