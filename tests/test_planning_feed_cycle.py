@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any, cast
 
 import numpy as np
 from hypothesis import given, settings
@@ -87,5 +88,8 @@ def test_stop_distance_is_the_brakes_travel() -> None:
 def test_the_brake_envelope_releases_the_gil_while_it_runs() -> None:
     # a controller plans moves in a thread beside its 2 kHz loop: the envelope of a long
     # block takes hundreds of ms (429 ms of GIL for 100k nodes when it held it, session 21)
-    assert fc.brake_curves.targetoptions.get("nogil") is True
-    assert fc.feed_cycles.targetoptions.get("nogil") is not True  # the loop's own cycle
+    def options(fn: object) -> dict[str, object]:
+        return dict(cast(Any, fn).targetoptions)  # numba's dispatcher
+
+    assert options(fc.brake_curves).get("nogil") is True
+    assert options(fc.feed_cycles).get("nogil") is not True  # the loop's own cycle
