@@ -44,7 +44,6 @@ from server.bus.realtime import leave_realtime_class
 from server.controller.controller import Controller, ControllerError
 from server.store import NAME_PATTERN, Store, StoreError
 
-Handler = Callable[[dict[str, Any]], dict[str, Any]]
 FAULTS = {"overcurrent": codecs.Injection.OVERCURRENT,
           "encoder_freeze": codecs.Injection.ENCODER_FREEZE,
           "following_error": codecs.Injection.FOLLOWING_ERROR}
@@ -57,6 +56,14 @@ last state snapshot (one thread wake-up less on the way of ``api/state``)."""
 class EncodedJson(str):
     """A reply value that is JSON text already: the reply carries it as it is (the state,
     encoded once per snapshot, is not encoded again for every ``api/state`` query)."""
+
+
+class EncodedReply(str):
+    """A whole ``{"ok": true, ...}`` reply that is JSON text already: a handler may return one
+    instead of a dict (``api/state``'s, made once per snapshot and holder)."""
+
+
+Handler = Callable[[dict[str, Any]], "dict[str, Any] | EncodedReply"]
 
 
 def encode_reply(reply: dict[str, Any]) -> str:
@@ -88,7 +95,7 @@ class ApiService:
         self.lease = ControlLease(on_expire=self._lease_expired)
         self.handlers: dict[str, tuple[Handler, bool]] = {}
         """verb -> (handler, needs the lease)."""
-        self._state_json: tuple[int, str | None, str, str] | None = None
+        self._state_json: tuple[int, str | None, str, EncodedReply] | None = None
         """(snapshot number, holder, JSON, whole ``api/state`` reply) of the last
         :meth:`state_json`."""
         self._register()
@@ -147,14 +154,14 @@ class ApiService:
         self._pool.submit(self._answer, query, verb, raw)
 
     def _answer(self, query: zenoh.Query, verb: str, raw: bytes) -> None:
-        text = (self._state_reply(raw) if verb == "state" else None) \
-            or encode_reply(self.dispatch(verb, raw))
+        reply = self.dispatch(verb, raw)
+        text = reply if isinstance(reply, EncodedReply) else encode_reply(reply)
         try:
             query.reply(query.key_expr, text)
         finally:
             query.drop()
 
-    def dispatch(self, verb: str, raw: bytes) -> dict[str, Any]:
+    def dispatch(self, verb: str, raw: bytes) -> dict[str, Any] | EncodedReply:
         """Handle one request; never raises."""
         entry = self.handlers.get(verb)
         if entry is None:
@@ -166,7 +173,7 @@ class ApiService:
             if needs_lease:
                 payload["_holder"] = self.lease.check(_lease_of(payload), verb)
             result = handler(payload)
-            return {"ok": True, **result}
+            return result if isinstance(result, EncodedReply) else {"ok": True, **result}
         except ApiError as exc:
             return {**exc.extra, "ok": False, "error": str(exc)}
         except (ControllerError, StoreError, PermissionError, AgebotError) as exc:
@@ -190,9 +197,9 @@ class ApiService:
                 continue
 
     # -- cell state and control -------------------------------------------------------------
-    def v_state(self, payload: dict[str, Any]) -> dict[str, Any]:
-        """``{"state": ...}``, the snapshot's JSON text as it is (:class:`EncodedJson`)."""
-        return {"state": EncodedJson(self.state_json())}
+    def v_state(self, payload: dict[str, Any]) -> EncodedReply:
+        """``{"ok": true, "state": ...}``, made once per snapshot and holder."""
+        return self._encoded_state()[1]
 
     def state_json(self) -> str:
         """The last state snapshot with the control holder, as JSON text.
@@ -202,16 +209,7 @@ class ApiService:
         """
         return self._encoded_state()[0]
 
-    def _state_reply(self, raw: bytes) -> str | None:
-        """The whole reply to an ``api/state`` query, as JSON text made once per snapshot and
-        holder; None for a payload that :meth:`dispatch` refuses (it says why)."""
-        try:
-            parse_payload(raw)
-        except ApiError:
-            return None
-        return self._encoded_state()[1]
-
-    def _encoded_state(self) -> tuple[str, str]:
+    def _encoded_state(self) -> tuple[str, EncodedReply]:
         """(the state as JSON text, the ``api/state`` reply that carries it)."""
         number, snapshot = self.ctl.numbered_state()
         holder = self.lease.holder()
@@ -221,7 +219,7 @@ class ApiService:
         state = {**(snapshot or self.ctl.call(self.ctl.state_payload)),
                  "control": {"holder": holder}}
         text = json.dumps(state, allow_nan=False, default=_json_default)
-        reply = encode_reply({"ok": True, "state": EncodedJson(text)})
+        reply = EncodedReply(encode_reply({"ok": True, "state": EncodedJson(text)}))
         if snapshot:
             self._state_json = (number, holder, text, reply)
         return text, reply

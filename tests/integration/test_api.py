@@ -107,6 +107,9 @@ def test_bad_json_unknown_verb_and_nan(robot: Agebot) -> None:
     bad = raw(robot, "override", b"{not json")
     validate_error(bad)
     assert "not valid JSON" in bad["error"]
+    bad_state = raw(robot, "state", b"{not json")  # its reply is made once per snapshot
+    validate_error(bad_state)
+    assert "not valid JSON" in bad_state["error"]
     unknown = raw(robot, "fly", b"{}")
     validate_error(unknown)
     assert "unknown verb 'fly'" in unknown["error"]
