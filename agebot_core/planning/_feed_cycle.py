@@ -528,11 +528,14 @@ def brake_curves(u: np.ndarray, speeds: np.ndarray, acc: np.ndarray, jerk: np.nd
     level its entry would start at), the speed with the cell's lower deceleration, so that
     the curve lies under the exact one. A node x ahead of it at zero acceleration is safe up
     to the speed of an entry ramp that starts at or after x and joins the curve
-    (:func:`_brake_entry`); B is the lowest over all c. A curve ends where it rises above
-    every U before it (it binds nowhere there) or above the U of the node it reaches (that
-    node's own curve lies under it from there). At the end, ``end_brake`` (the closed-form
-    brake with the lowest limits to the end) is taken where it is higher: the curve starts
-    from rest there, where a first entry needs a few nodes.
+    (:func:`_brake_entry`); B is the lowest over all c, each brake taken on its own (as the
+    closed-form envelope before it: the feed checks the U on the way of every ramp it takes).
+    A curve ends where it rises above every U before it (it binds nowhere there) or above the
+    U of the node it reaches: no brake passes there that fast, and that node's curve, from
+    its U at zero acceleration, rises slower from there on (its deceleration starts at 0).
+    At the end, ``end_brake`` (the closed-form brake with the lowest limits to the end) is
+    taken where it is higher: the curve starts from rest there, where a first entry needs a
+    few nodes.
     """
     n1 = u.shape[0]
     top = speeds.shape[0] - 1
