@@ -82,6 +82,12 @@ def test_the_speed_limit_in_closed_form_is_the_bisections(monkeypatch: pytest.Mo
     assert closed.vel_lim.min() < 0.6 * closed.vel_lim.max()
 
 
+def _envelope(u: np.ndarray, acc: np.ndarray, jerk: np.ndarray, ds: float) -> np.ndarray:
+    """B of one speed level, stopping at the end."""
+    return feedrate.level_brake_envelope([(u, acc, jerk)], [RangeMin(acc)], [RangeMin(jerk)],
+                                         (1.0,), ds, 0.0)
+
+
 def _dip(n1: int = 1001, c: int = 700) -> tuple[np.ndarray, int]:
     u = np.full(n1, 1.0)
     u[c] = 0.3
@@ -93,8 +99,7 @@ def test_the_brake_envelope_keeps_under_the_exact_brake_with_constant_limits() -
     # (every brake it promises exists) and within 3 % of it; the end brake is exact
     ds, u, (a_max, j_max) = 1e-3, _dip()[0], (2.0, 20.0)
     c = _dip()[1]
-    b = feedrate.level_brake_envelope([(u, np.full(u.size, a_max), np.full(u.size, j_max))],
-                                      (1.0,), ds, 0.0)
+    b = _envelope(u, np.full(u.size, a_max), np.full(u.size, j_max), ds)
     before = np.minimum(feedrate.speed_for_distance((c - np.arange(c)) * ds, 0.3, a_max,
                                                     j_max), 1.0)
     assert np.all(b[:c] <= before * (1.0 + 1e-12))
@@ -114,7 +119,7 @@ def test_low_limits_at_a_corner_hold_only_the_part_of_a_brake_in_it() -> None:
     ds, (u, c) = 1e-3, _dip()
     acc, jerk = np.full(u.size, 2.0), np.full(u.size, 20.0)
     acc[c - 30:c + 5], jerk[c - 30:c + 5] = 0.6, 4.0
-    b = feedrate.level_brake_envelope([(u, acc, jerk)], (1.0,), ds, 0.0)
+    b = _envelope(u, acc, jerk, ds)
     low_all_the_way = float(feedrate.speed_for_distance(0.2, 0.3, 0.6, 4.0))
     high_all_the_way = float(feedrate.speed_for_distance(0.2, 0.3, 2.0, 20.0))
     assert 1.3 * low_all_the_way < b[c - 200] < high_all_the_way

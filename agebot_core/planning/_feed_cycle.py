@@ -200,6 +200,13 @@ def _level(speeds: np.ndarray, v: float) -> int:
 
 
 @_compiled
+def _level_of(speeds: np.ndarray, v: float, top: int) -> int:
+    """Lowest speed level that holds ``v`` (the top one, ``top``, above them all)."""
+    lv = _level(speeds, v * (1.0 - 1e-9))
+    return lv if lv < top else top
+
+
+@_compiled
 def _ramp_of(s: float, v: float, a: float, par: np.ndarray, speeds: np.ndarray,
              jerk_f, jerk_c, jerk_s, mv_f: np.ndarray, mv_c: np.ndarray, mv_s: np.ndarray
              ) -> tuple[bool, int, float, float, float, int]:
@@ -397,8 +404,7 @@ def feed_cycles(st: np.ndarray, par: np.ndarray, u: np.ndarray, b: np.ndarray,
                 ap = a if a > 0.0 else 0.0
                 v0 = v + 0.5 * ap * ap / jerk
                 remaining = length - s - v * ap / jerk
-                lv_e = _level(speeds, v0 * (1.0 - 1e-9))
-                lv_e = lv_e if lv_e < top else top
+                lv_e = _level_of(speeds, v0, top)
                 a_e = range_min(acc_f[lv_e], acc_c[lv_e], acc_s[lv_e], i, n)
                 j_e = range_min(jerk_f[lv_e], jerk_c[lv_e], jerk_s[lv_e], i, n)
                 # (not in a level much weaker than the lowest: the landing would brake far
@@ -482,13 +488,6 @@ def feed_cycles(st: np.ndarray, par: np.ndarray, u: np.ndarray, b: np.ndarray,
 
 
 @_compiled
-def _level_of(speeds: np.ndarray, v: float, top: int) -> int:
-    """Lowest speed level that holds ``v`` (the top one above them all)."""
-    lv = int(np.searchsorted(speeds, v * (1.0 - 1e-9)))
-    return lv if lv < top else top
-
-
-@_compiled
 def _brake_entry(speeds: np.ndarray, top: int, jerk: np.ndarray, jerk_f, jerk_c, jerk_s,
                  acc_f, acc_c, acc_s, ds: float, y: int, v: float, a: float
                  ) -> tuple[bool, float, float]:
@@ -511,6 +510,19 @@ def _brake_entry(speeds: np.ndarray, top: int, jerk: np.ndarray, jerk_f, jerk_c,
             return True, xe, ve
         je = jm
     return False, 0.0, 0.0
+
+
+@_compiled
+def _fill(out: np.ndarray, end_brake: np.ndarray, at_end: bool, v_entry: float, xp: int,
+          x_from: float, ds: float) -> int:
+    """Lower ``out`` to ``v_entry`` (at the end: not under ``end_brake``) at the nodes from xp
+    down to the first at or behind ``x_from`` [m]; returns the next node to fill."""
+    while xp >= 0 and xp * ds > x_from:
+        lim = end_brake[xp] if at_end and end_brake[xp] > v_entry else v_entry
+        if lim < out[xp]:
+            out[xp] = lim
+        xp -= 1
+    return xp
 
 
 @_compiled_nogil
@@ -590,19 +602,11 @@ def brake_curves(u: np.ndarray, speeds: np.ndarray, acc: np.ndarray, jerk: np.nd
                                       acc_s, ds, y, v, a)
             if not ok:
                 continue
-            while xp >= 0 and xp * ds > xe:
-                lim = end_brake[xp] if c == n1 - 1 and end_brake[xp] > v_entry else v_entry
-                if lim < out[xp]:
-                    out[xp] = lim
-                xp -= 1
+            xp = _fill(out, end_brake, c == n1 - 1, v_entry, xp, xe, ds)
             v_entry = ve
-        # the nodes between the last valid entry and where the curve ended: they coast to
-        # that entry
-        while xp >= y:
-            lim = end_brake[xp] if c == n1 - 1 and end_brake[xp] > v_entry else v_entry
-            if lim < out[xp]:
-                out[xp] = lim
-            xp -= 1
+        # the nodes between the last valid entry and where the curve ended (down to node y):
+        # they coast to that entry
+        _fill(out, end_brake, c == n1 - 1, v_entry, xp, (y - 0.5) * ds, ds)
 
 
 def warm_up() -> None:

@@ -319,34 +319,32 @@ Level = tuple[np.ndarray, np.ndarray, np.ndarray]
 acceleration and jerk limits valid at every speed up to ``U_l``."""
 
 
-def level_brake_envelope(levels: list[Level], speeds: tuple[float, ...], ds: float,
+def level_brake_envelope(levels: list[Level], acc_tables: list[RangeMin],
+                         jerk_tables: list[RangeMin], speeds: tuple[float, ...], ds: float,
                          v_end: float = 0.0) -> np.ndarray:
     """B(s): highest speed at zero acceleration that can still honour U ahead and the end.
 
-    ``levels`` are the speed levels (the last one's band is U), ``speeds`` their top speeds
-    (rising; the last is taken as unbounded). A brake uses, at each node it passes, the
-    limits of that node and of the level of its speed there, so a tight corner's low limits
-    cost only the part of a brake that is in it (``_feed_cycle.brake_curves``, backwards from
-    every node). At the end the closed-form brake with the lowest limits of each level to the
-    end is a floor.
+    ``levels`` are the speed levels (the last one's band is U), ``acc_tables`` and
+    ``jerk_tables`` the range minima of their A and J (the table's own: they are stacked here
+    for the compiled kernel), ``speeds`` their top speeds (rising; the last is taken as
+    unbounded). A brake uses, at each node it passes, the limits of that node and of the level
+    of its speed there, so a tight corner's low limits cost only the part of a brake that is in
+    it (``_feed_cycle.brake_curves``, backwards from every node). At the end the closed-form
+    brake with the lowest limits of each level to the end is a floor.
     """
     u = np.ascontiguousarray(levels[-1][0], dtype=float)
     n1 = u.size
     tops = np.array([*speeds[:-1], math.inf], dtype=float)
     dist = (n1 - 1 - np.arange(n1)) * ds
     end_brake = np.zeros(n1)
-    for (u_l, a_l, j_l), w in zip(levels, tops, strict=True):
-        a_suf = np.minimum.accumulate(a_l[::-1])[::-1]
-        j_suf = np.minimum.accumulate(j_l[::-1])[::-1]
+    for (u_l, _, _), a_rm, j_rm, w in zip(levels, acc_tables, jerk_tables, tops, strict=True):
         end_brake = np.maximum(end_brake, np.minimum(
-            speed_for_distance(dist, min(v_end, float(u_l[-1])), a_suf, j_suf), w))
+            speed_for_distance(dist, min(v_end, float(u_l[-1])), a_rm.suffix, j_rm.suffix), w))
     acc = np.ascontiguousarray(np.stack([lv[1] for lv in levels]), dtype=float)
     jerk = np.ascontiguousarray(np.stack([lv[2] for lv in levels]), dtype=float)
-    acc_tables = RangeMin.stack([RangeMin(row) for row in acc])
-    jerk_tables = RangeMin.stack([RangeMin(row) for row in jerk])
     out = np.empty(n1)
-    fc.brake_curves(u, tops, acc, jerk, *acc_tables, *jerk_tables, float(ds), float(v_end),
-                    end_brake, out)
+    fc.brake_curves(u, tops, acc, jerk, *RangeMin.stack(acc_tables),
+                    *RangeMin.stack(jerk_tables), float(ds), float(v_end), end_brake, out)
     return out * (1.0 - 1e-9)
 
 
@@ -731,7 +729,10 @@ def build_table(path: GeometricPath, p: RobotParams = DEFAULT_PARAMS, elbow: int
         w = np.minimum.reduce([w_a, w_j, w_r]).min(axis=1)
         return np.minimum(w * (1.0 - 1e-9), u_base)
 
-    def limits(reserve: float) -> tuple[float, tuple[np.ndarray, list[Level], np.ndarray]]:
+    # U, the speed levels, B and the range minima of the levels' A and J
+    Planned = tuple[np.ndarray, list[Level], np.ndarray, list[RangeMin], list[RangeMin]]
+
+    def limits(reserve: float) -> tuple[float, Planned]:
         # U: the highest speed at which the path keeps ``reserve`` of its acceleration and jerk
         # at rest (a_top, j_top) to speed up, brake and follow the curvature (the room only
         # shrinks with the speed): in closed form and checked; by bisection where the check
@@ -772,33 +773,35 @@ def build_table(path: GeometricPath, p: RobotParams = DEFAULT_PARAMS, elbow: int
             acc_f = np.minimum(acc_f, np.r_[acc_f[0], acc_f[:-1]])
             levels.append((w, acc_f, jerk))
         speeds = tuple(frac * u_top for frac in m.levels)
-        brake = level_brake_envelope(levels, speeds, ds, v_end)
+        acc_tables = [RangeMin(lv[1]) for lv in levels]
+        jerk_tables = [RangeMin(lv[2]) for lv in levels]
+        brake = level_brake_envelope(levels, acc_tables, jerk_tables, speeds, ds, v_end)
         est = _time_estimate(brake, speeds, [lv[1] for lv in levels], ds, v_start)
-        return est + float(np.median(levels[0][1] / levels[0][2])), (u, levels, brake)
+        return (est + float(np.median(levels[0][1] / levels[0][2])),
+                (u, levels, brake, acc_tables, jerk_tables))
 
     # the reserve at U: the one whose feed (simulated on a coarse cycle) is fastest
     x_coef = quintic_coefficients(x, x1, x2, ds)
     q_coef = quintic_coefficients(q, q1, q2, ds)
 
-    def table_of(nominal: float, u_lim: np.ndarray, levels: list[Level],
-                 brake: np.ndarray) -> PathTable:
+    def table_of(nominal: float, u_lim: np.ndarray, levels: list[Level], brake: np.ndarray,
+                 acc_tables: list[RangeMin], jerk_tables: list[RangeMin]) -> PathTable:
         _, acc_f, jerk_f = levels[-1]
         return PathTable(
             length=length, ds=ds, elbow=elbow, x_coef=x_coef, q_coef=q_coef,
             x_nodes=x, q_nodes=q,
             vel_lim=u_lim, acc_lim=acc_f, jerk_lim=jerk_f, brake=brake,
-            min_vel=RangeMin(u_lim), min_acc=RangeMin(acc_f), min_jerk=RangeMin(jerk_f),
+            min_vel=RangeMin(u_lim), min_acc=acc_tables[-1], min_jerk=jerk_tables[-1],
             nominal_time=nominal,
             level_speed=(*(frac * float(u_lim.max()) for frac in m.levels[:-1]), _BIG),
-            level_acc=tuple(RangeMin(lv[1]) for lv in levels[:-1]),
-            level_jerk=tuple(RangeMin(lv[2]) for lv in levels[:-1]),
+            level_acc=tuple(acc_tables[:-1]), level_jerk=tuple(jerk_tables[:-1]),
         )
 
     best: tuple[float, PathTable] | None = None
     guess: tuple[float, PathTable] | None = None  # by the estimate, if every feed stalls
     for reserve in m.reserves:
-        est, (u_lim, levels, brake) = limits(reserve)
-        table = table_of(est, u_lim, levels, brake)
+        est, planned = limits(reserve)
+        table = table_of(est, *planned)
         if guess is None or est < guess[0]:
             guess = (est, table)
         if len(m.reserves) > 1:
