@@ -55,7 +55,8 @@ def soak(seconds: float) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as tmp:
         cell = Cell(Path(tmp))
         try:
-            robot = cell.wait_ready(90.0)
+            cell.wait_ready(90.0).close()
+            robot = cell.engineer("soak")  # uploads the recipe
             robot.timeout = 120.0
             report = robot.upload_recipe(RECIPE.read_text())
             if not report["check"]["ok"]:

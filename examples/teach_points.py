@@ -1,4 +1,8 @@
-"""Teach two points (one in the washing chamber's PCS), move away and back to them."""
+"""Teach two points (one in the washing chamber's PCS), move away and back to them.
+
+Teaching needs the engineer role: ``--user NAME`` with the password in ``AGEBOT_PASSWORD``
+(a user made with ``agebot users add NAME --role engineer``).
+"""
 
 from __future__ import annotations
 

@@ -6,6 +6,7 @@ Example::
 
     with Agebot(connect="tcp/127.0.0.1:7447", name="my-script") as robot:
         print(robot.state()["state"])
+        robot.login("anna", "her password")  # not needed on a local cell without users
         robot.acquire()
         robot.enable()
         robot.move_ptp([1000, 0, 90, 0, 63.6, 63.6, 63.6], frame="ACS", speed=0.3)
@@ -67,7 +68,8 @@ class Agebot:
         name: how this client is shown as control holder and in the audit log.
         user: Zenoh user name when the cell runs with ``--secure`` (then always the router's
             client; without one, on a loopback endpoint, a peer linked to the controller
-            directly where the cell allows it: docs/api.md "Links").
+            directly where the cell allows it: docs/api.md "Links"). This opens the bus; the
+            role of the calls comes from :meth:`login` (docs/security.md).
         password: Zenoh password when the cell runs with ``--secure``.
         timeout: how long to wait for a reply [s].
     """
@@ -83,6 +85,8 @@ class Agebot:
             "client", connect=[connect], user=user, password=password)
         """A peer's session linked to the controller directly, or a client's of the router."""
         self._lease: str | None = None
+        self._token: str | None = None
+        """The token of :meth:`login`: every call carries it (the caller's role)."""
         self._lease_stop = threading.Event()
         self._lease_thread: threading.Thread | None = None
 
@@ -127,7 +131,7 @@ class Agebot:
     def call(self, verb: str, **payload: Any) -> dict[str, Any]:
         """Query ``agebot/<id>/api/<verb>`` with a JSON payload; return the reply's fields.
 
-        The held lease and this client's name are added to the payload.
+        The held lease, the login's token and this client's name are added to the payload.
 
         Raises:
             AgebotApiError: on ``ok: false``, no reply within ``timeout``, or a bad reply.
@@ -135,6 +139,8 @@ class Agebot:
         body = {"client": self.name, **payload}
         if self._lease is not None:
             body.setdefault("lease", self._lease)
+        if self._token is not None:
+            body.setdefault("token", self._token)
         data = json.dumps(body, allow_nan=False)
         # One controller answers: no consolidation, so its reply is handed over as it arrives
         # instead of being held for the query's final message (api_rtt p50 -0.07..0.09 ms)
@@ -396,8 +402,24 @@ class Agebot:
         return self.call("kinematics/inverse", X=list(x), elbow=elbow)
 
     def login(self, user: str, password: str) -> dict[str, Any]:
-        """Check HMI credentials; returns the role."""
-        return self.call("login", user=user, password=password)
+        """Log in as a user of the cell: later calls carry the token and have its role.
+
+        Returns ``{"user", "role", "token"}``.
+        """
+        reply = self.call("login", user=user, password=password)
+        self._token = str(reply["token"])
+        return reply
+
+    def logout(self) -> dict[str, Any]:
+        """End the login: later calls are anonymous again."""
+        try:
+            return self.call("logout")
+        finally:
+            self._token = None
+
+    def whoami(self) -> dict[str, Any]:
+        """``{"user", "role", "local_pendant"}``: the role this client's calls have."""
+        return self.call("auth/whoami")
 
     def drives_restart(self, axis: str) -> dict[str, Any]:
         """Restart a dead drive process (only while the robot stands)."""

@@ -27,15 +27,22 @@ class Cell:
     def __init__(self, data_dir: Path, *, headless: bool = True, virtual_time: bool = False,
                  robot_id: str = "test", extra: list[str] | None = None,
                  http_port: int | None = None, credentials: dict[str, str] | None = None,
-                 connect: str | None = None) -> None:
+                 connect: str | None = None, examples: bool = False) -> None:
         """``connect``: the endpoint of an external router (``serve --connect``: no embedded
-        router); by default serve embeds one on a free port."""
+        router); by default serve embeds one on a free port. ``examples``: the cell puts the
+        example recipes in its store and checks them, as ``make run`` does (seconds of CPU
+        at the start: off unless a test is about them)."""
         self.port = free_port() if connect is None else int(connect.rsplit(":", 1)[1])
         self.endpoint = connect or f"tcp/127.0.0.1:{self.port}"
         self.robot_id = robot_id
         self.virtual_time = virtual_time
         self.data_dir = data_dir
         self.credentials = credentials or {}
+        self.users: dict[str, str] = {}
+        """The users this helper added (name: password)."""
+        self.local_pendant = connect is None and not any(
+            a == "--secure" or a.startswith("tcp/0.0.0.0") for a in extra or [])
+        """An open cell on loopback: without users, anonymous clients are operators."""
         self.http_port = http_port or free_port()
         argv = [sys.executable, "-m", "server.cli", "serve",
                 "--connect" if connect else "--listen", self.endpoint,
@@ -45,6 +52,8 @@ class Cell:
             argv.append("--headless")
         if virtual_time:
             argv.append("--virtual-time")
+        if not examples:
+            argv.append("--no-examples")
         argv += extra or []
         self.log_path = data_dir / "serve.log"
         data_dir.mkdir(parents=True, exist_ok=True)
@@ -82,9 +91,33 @@ class Cell:
             time.sleep(0.2)
         raise TimeoutError(f"cell not ready after {timeout} s ({last}):\n{self.log()}")
 
-    def operator(self, name: str) -> Agebot:
-        """A client that holds the control lease, with the cell reset and enabled."""
-        robot = self.client(name)
+    def add_user(self, name: str, role: str, password: str) -> None:
+        """Add a user as an admin does on the cell's host: ``agebot users add``."""
+        add_user(self.data_dir, name, role, password)
+        self.users[name] = password
+
+    def login(self, role: str, name: str | None = None) -> Agebot:
+        """A client logged in with ``role`` (its user ``test-<role>`` added on first use).
+
+        Once a cell has users it is no local pendant any more: anonymous clients are viewers.
+        """
+        user = f"test-{role}"
+        if user not in self.users:
+            self.add_user(user, role, f"{user}-password")
+        robot = self.client(name or user)
+        robot.login(user, self.users[user])
+        return robot
+
+    def engineer(self, name: str = "test-engineer") -> Agebot:
+        """A client logged in as an engineer."""
+        return self.login("engineer", name)
+
+    def operator(self, name: str, role: str = "operator") -> Agebot:
+        """A client that holds the control lease, with the cell reset and enabled: anonymous
+        on a local pendant cell, logged in with ``role`` once the cell has users (or when the
+        role is above operator, or the cell is no local pendant)."""
+        anonymous = role == "operator" and not self.users and self.local_pendant
+        robot = self.client(name) if anonymous else self.login(role, name)
         robot.acquire()
         if robot.state()["state"] in ("estop", "error_stop"):
             robot.reset()
@@ -124,6 +157,19 @@ class Cell:
         self._log.close()
 
 
+def add_user(data_dir: Path, name: str, role: str, password: str) -> None:
+    """``agebot users add NAME --role ROLE`` on the store in ``data_dir``, the password on
+    stdin, as an admin adds a user on the cell's host."""
+    users = [sys.executable, "-m", "server.cli", "users", "--data-dir", str(data_dir)]
+    added = subprocess.run([*users, "add", name, "--role", role], input=password + "\n",
+                           text=True, capture_output=True, cwd=ROOT)
+    if added.returncode != 0 and "already exists" in added.stderr:  # a restarted cell's store
+        added = subprocess.run([*users, "passwd", name], input=password + "\n", text=True,
+                               capture_output=True, cwd=ROOT)
+    if added.returncode != 0:
+        raise RuntimeError(f"agebot users add {name}: {added.stderr}")
+
+
 def running_cell(data_dir: Path, ready_timeout: float = 60.0) -> Iterator[Cell]:
     """A cell that is up for as long as the caller iterates (``yield from`` in a fixture)."""
     cell = Cell(data_dir)
@@ -139,9 +185,9 @@ SETTLE_S = 2.0
 processes still warm up on two cores (a jog at 0.7 s saw a 90 ms stall in a fresh clone)."""
 
 
-def operating(cell: Cell, name: str) -> Iterator[Agebot]:
+def operating(cell: Cell, name: str, role: str = "operator") -> Iterator[Agebot]:
     """An operator client of ``cell`` (see :meth:`Cell.operator`), closed afterwards."""
-    robot = cell.operator(name)
+    robot = cell.operator(name, role)
     try:
         yield robot
     finally:

@@ -27,6 +27,7 @@ from server.store import (
     Store,
     StoreError,
     check_password,
+    hash_password,
     migrate,
 )
 
@@ -397,9 +398,9 @@ def test_users(store: Store) -> None:
     before = snapshot(store)
     with pytest.raises(StoreError, match="name = 'alice': the user already exists"):
         store.add_user("alice", "other", "viewer")
-    with pytest.raises(StoreError, match="role = 'admin' must be one of viewer, operator, "
-                                         "engineer"):
-        store.add_user("carol", "pw", "admin")  # type: ignore[arg-type]
+    with pytest.raises(StoreError, match="role = 'root' must be one of viewer, operator, "
+                                         "engineer, admin"):
+        store.add_user("carol", "pw", "root")  # type: ignore[arg-type]
     with pytest.raises(StoreError, match=r"password must be a string of 1..1024 characters"):
         store.add_user("carol", "", "viewer")
     with pytest.raises(StoreError, match="user 'carol' does not exist"):
@@ -459,7 +460,7 @@ def make_v1(path: Path) -> None:
 def test_v1_database_migrates_forward(tmp_path: Path) -> None:
     make_v1(tmp_path / DB_FILENAME)
     with Store(tmp_path) as s:
-        assert s.schema_version == SCHEMA_VERSION == 2
+        assert s.schema_version == SCHEMA_VERSION == 3
         p = s.get_point("old")
         assert p is not None and p.values == tuple(ACS) and p.who == "v1"
         assert s.get_recipe("deg") is not None
@@ -472,7 +473,30 @@ def test_v1_database_migrates_forward(tmp_path: Path) -> None:
         assert s.verify_user("eng", "pw") == "engineer"
         assert s.integrity_check() == "ok"
     with Store(tmp_path) as s:  # re-opening a current file applies nothing
-        assert s.schema_version == 2 and s.verify_user("eng", "pw") == "engineer"
+        assert s.schema_version == 3 and s.verify_user("eng", "pw") == "engineer"
+
+
+def test_v2_users_keep_their_roles_and_gain_the_admin_role(tmp_path: Path) -> None:
+    conn = sqlite3.connect(tmp_path / DB_FILENAME, isolation_level=None)
+    assert migrate(conn, MIGRATIONS[:2]) == 2
+    conn.execute("INSERT INTO users VALUES ('eng', 'engineer', ?, 1.0, 2.0, 'v2')",
+                 (hash_password("pw"),))
+    with pytest.raises(sqlite3.IntegrityError):  # v2 knows no admin
+        conn.execute("INSERT INTO users VALUES ('root', 'admin', 'x', 1.0, 1.0, '')")
+    conn.execute("INSERT INTO recipes VALUES ('deg', 1.0)")
+    conn.execute("INSERT INTO recipe_versions VALUES ('deg', 1, 'a: 1', ?, 'v2', 1.0, NULL)",
+                 ("0" * 64,))
+    conn.close()
+    with Store(tmp_path) as s:
+        assert s.verify_user("eng", "pw") == "engineer"
+        assert s.list_users()[0].who == "v2"
+        s.add_user("root", "pw", "admin")
+        assert s.user_role("root") == "admin"
+        deg = s.get_recipe("deg")
+        assert deg is not None and deg.example is False
+        assert s.upload_recipe("ex", "a: 2", example=True).example
+        assert s.get_recipe("ex").example  # type: ignore[union-attr]
+        assert s.integrity_check() == "ok"
 
 
 def test_failed_migration_rolls_back(tmp_path: Path) -> None:
@@ -500,7 +524,7 @@ def test_newer_schema_is_refused(tmp_path: Path) -> None:
     conn.execute("PRAGMA user_version = 99")
     conn.close()
     with pytest.raises(StoreError, match="database schema version 99 is newer than this "
-                                         "program's 2"):
+                                         "program's 3"):
         Store(tmp_path)
 
 

@@ -41,11 +41,16 @@ from server.controller.trace import (
     prune_run_traces,
 )
 from server.recipes.loader import LoadedRecipe, load_recipe_located
+from server.roles import Role
 from server.store import Store
 
 Handler = Callable[[dict[str, Any]], dict[str, Any]]
 MAX_RUN_WAIT_S = 3 * 3600.0
 CHECK_TIMEOUT_S = 300.0
+EXAMPLES_WHO = "examples"
+"""Who the store names for the example recipes that the cell puts there."""
+EXAMPLES_DIR = Path(__file__).resolve().parents[2] / "recipes"
+"""The project's example recipes (``recipes/*.yaml``)."""
 log = logging.getLogger(__name__)
 
 
@@ -140,15 +145,16 @@ class RecipeService:
     def ctl(self) -> Any:
         return self._controller()
 
-    def handlers(self) -> dict[str, tuple[Handler, bool]]:
-        """verb -> (handler, needs the control lease)."""
+    def handlers(self) -> dict[str, tuple[Handler, bool, Role]]:
+        """verb -> (handler, needs the control lease, least role)."""
         return {
-            "list": (self.v_list, False), "upload": (self.v_upload, False),
-            "check": (self.v_check, False), "runs": (self.v_runs, False),
-            "preview": (self.v_preview, False), "get": (self.v_get, False),
-            "run": (self.v_run, True), "pause": (self.v_pause, True),
-            "resume": (self.v_resume, True), "abort": (self.v_abort, True),
-            "step": (self.v_step, True),
+            "list": (self.v_list, False, "viewer"), "runs": (self.v_runs, False, "viewer"),
+            "preview": (self.v_preview, False, "viewer"), "get": (self.v_get, False, "viewer"),
+            "check": (self.v_check, False, "operator"),
+            "upload": (self.v_upload, False, "engineer"),
+            "run": (self.v_run, True, "operator"), "pause": (self.v_pause, True, "operator"),
+            "resume": (self.v_resume, True, "operator"),
+            "abort": (self.v_abort, True, "operator"), "step": (self.v_step, True, "operator"),
         }
 
     # -- checking ---------------------------------------------------------------------------
@@ -171,6 +177,40 @@ class RecipeService:
                                    self.cell, self._points(), self.ctl.current_joints())
         return future.result(timeout=CHECK_TIMEOUT_S)
 
+    def seed_examples(self, directory: Path, start: np.ndarray) -> list[str]:
+        """Put the example recipes of ``directory`` in the store, then check them from
+        ``start`` [m, rad] (runs in a thread of its own when the cell starts).
+
+        An example goes in when the store has no recipe of its name, or when the newest
+        version is an earlier text of the example (the project updated it): a recipe an
+        engineer uploaded under that name is left as it is. All go in first, unchecked (the
+        list shows them at once; a run waits for the check). Returns the names checked.
+        """
+        unchecked = []
+        for path in sorted(directory.glob("*.yaml")):
+            source = path.read_text()
+            try:
+                name = load_recipe_located(source, path.name).recipe.recipe
+            except RecipeError as exc:
+                log.warning("example %s not loaded: %s", path.name, exc)
+                continue
+            stored = self.store.get_recipe(name)
+            if stored is not None and not stored.example:
+                continue  # an engineer's recipe of that name
+            if stored is None or stored.text != source:
+                stored = self.store.upload_recipe(name, source, who=EXAMPLES_WHO, example=True)
+            if stored.check is None:
+                unchecked.append((stored, path.name))
+        for stored, source_name in unchecked:
+            future = self._pool.submit(check_in_worker, stored.text, source_name, self.p,
+                                       self.cell, self._points(), start)
+            check = future.result(timeout=CHECK_TIMEOUT_S)
+            with self.store.transaction():
+                self.store.set_recipe_check(stored.name, stored.version, check)
+                self.store.audit("check", who=EXAMPLES_WHO, detail={
+                    "recipe": stored.name, "ok": check["ok"], "example": True})
+        return [stored.name for stored, _ in unchecked]
+
     def v_check(self, payload: dict[str, Any]) -> dict[str, Any]:
         loaded = self._load(payload)
         return {"recipe": loaded.recipe.recipe, "check": self._check(loaded)}
@@ -178,7 +218,7 @@ class RecipeService:
     def v_upload(self, payload: dict[str, Any]) -> dict[str, Any]:
         loaded = self._load(payload)
         check = self._check(loaded)
-        who = str(payload.get("client", ""))[:64]
+        who = payload["_who"]
         name = loaded.recipe.recipe
         with self.store.transaction():
             version = self.store.upload_recipe(name, payload["text"], who=who, check=check)
@@ -211,6 +251,9 @@ class RecipeService:
     def _compile(self, name: str) -> tuple[Any, CompiledRecipe]:
         stored = self._stored(name)
         check = stored.check or {}
+        if stored.check is None:
+            raise ApiError(f"recipe {name!r} is not checked yet (the cell checks its example "
+                           "recipes when it starts, a few seconds each): try again shortly")
         if not check.get("ok", False):
             first = (check.get("errors") or [{}])[0]
             raise ApiError(f"recipe {name!r} did not pass its check, it is not run: "

@@ -1,9 +1,10 @@
 """The public Zenoh API: queryables ``agebot/<id>/api/<verb>`` (docs/api.md).
 
 JSON in, JSON out, mm and degrees. Every reply is ``{"ok": true, ...}`` or
-``{"ok": false, "error": "<message naming the field, the value and the limit>"}``. Motion
-verbs need the control lease (``control/acquire``); ``estop`` and ``stop`` are accepted from
-anyone; reads are open to every client.
+``{"ok": false, "error": "<message naming the field, the value and the limit>"}``. Every verb
+declares the least role it needs (:mod:`server.roles`, the caller's from its ``login`` token,
+:mod:`server.api.auth`); motion verbs also need the control lease (``control/acquire``).
+``estop``, ``stop`` and reads are open to every client.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from concurrent.futures import TimeoutError as FutureTimeout
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import zenoh
@@ -26,6 +27,7 @@ from agebot_core.kinematics import forward_kinematics, inverse_kinematics, limit
 from agebot_core.params import AXIS_NAMES, X_NAMES, RobotParams
 from agebot_core.units import joints_from_display, joints_to_display, x_from_display, x_to_display
 from server.api import moves
+from server.api.auth import LOCAL_PENDANT_USER, Authenticator, Caller
 from server.api.lease import ControlLease
 from server.api.validate import (
     ApiError,
@@ -42,6 +44,7 @@ from server.api.validate import (
 from server.bus import codecs, keys
 from server.bus.realtime import leave_realtime_class
 from server.controller.controller import Controller, ControllerError
+from server.roles import ROLES, Role
 from server.store import NAME_PATTERN, Store, StoreError
 
 FAULTS = {"overcurrent": codecs.Injection.OVERCURRENT,
@@ -83,7 +86,7 @@ class ApiService:
     def __init__(self, session: zenoh.Session, robot_id: str, controller: Controller,
                  store: Store, params: RobotParams, cell: Cell,
                  restart_drive: Callable[[str], dict[str, Any]] | None = None,
-                 recipes: Any = None) -> None:
+                 recipes: Any = None, local_pendant: bool = False) -> None:
         self.session = session
         self.robot_id = robot_id
         self.ctl = controller
@@ -93,8 +96,9 @@ class ApiService:
         self._restart_drive = restart_drive
         self.recipes = recipes
         self.lease = ControlLease(on_expire=self._lease_expired)
-        self.handlers: dict[str, tuple[Handler, bool]] = {}
-        """verb -> (handler, needs the lease)."""
+        self.auth = Authenticator(store, local_pendant)
+        self.handlers: dict[str, tuple[Handler, bool, Role]] = {}
+        """verb -> (handler, needs the lease, least role)."""
         self._state_json: tuple[int, str | None, str, EncodedReply] | None = None
         """(snapshot number, holder, JSON, whole ``api/state`` reply) of the last
         :meth:`state_json`."""
@@ -117,30 +121,45 @@ class ApiService:
 
     # -- dispatch ---------------------------------------------------------------------------
     def _register(self) -> None:
-        open_verbs: dict[str, Handler] = {
-            "state": self.v_state, "estop": self.v_estop, "stop": self.v_stop,
-            "control/acquire": self.v_acquire, "control/release": self.v_release,
-            "control/renew": self.v_renew, "control/status": self.v_control_status,
-            "points/list": self.v_points_list, "points/get": self.v_points_get,
-            "points/save": self.v_points_save, "points/delete": self.v_points_delete,
-            "points/rename": self.v_points_rename, "frames/list": self.v_frames_list,
-            "kinematics/forward": self.v_forward, "kinematics/inverse": self.v_inverse,
-            "motion/wait": self.v_motion_wait, "login": self.v_login,
-            "trace/last": self.v_trace_last, "alarms": self.v_alarms,
+        """Every verb with its handler, whether it needs the control lease, and its least role
+        (:mod:`server.roles`): reads, ``stop`` and ``estop`` are open to every client."""
+        verbs: dict[str, tuple[Handler, bool, Role]] = {
+            "state": (self.v_state, False, "viewer"), "alarms": (self.v_alarms, False, "viewer"),
+            "estop": (self.v_estop, False, "viewer"), "stop": (self.v_stop, False, "viewer"),
+            "control/status": (self.v_control_status, False, "viewer"),
+            "control/release": (self.v_release, False, "viewer"),
+            "control/acquire": (self.v_acquire, False, "operator"),
+            "control/renew": (self.v_renew, False, "operator"),
+            "points/list": (self.v_points_list, False, "viewer"),
+            "points/get": (self.v_points_get, False, "viewer"),
+            "frames/list": (self.v_frames_list, False, "viewer"),
+            "kinematics/forward": (self.v_forward, False, "viewer"),
+            "kinematics/inverse": (self.v_inverse, False, "viewer"),
+            "motion/wait": (self.v_motion_wait, False, "viewer"),
+            "trace/last": (self.v_trace_last, False, "viewer"),
+            "login": (self.v_login, False, "viewer"), "logout": (self.v_logout, False, "viewer"),
+            "auth/whoami": (self.v_whoami, False, "viewer"),
+            "auth/verbs": (self.v_verbs, False, "viewer"),
+            "enable": (self.v_enable, True, "operator"),
+            "disable": (self.v_disable, True, "operator"),
+            "reset": (self.v_reset, True, "operator"),
+            "override": (self.v_override, True, "operator"),
+            "jog": (self.v_jog, True, "operator"), "move": (self.v_move, True, "operator"),
+            "trace/record": (self.v_trace_record, True, "operator"),
+            "drives/restart": (self.v_drive_restart, True, "operator"),
+            "points/save": (self.v_points_save, False, "engineer"),
+            "points/delete": (self.v_points_delete, False, "engineer"),
+            "points/rename": (self.v_points_rename, False, "engineer"),
+            "drives/inject_fault": (self.v_inject, True, "engineer"),
+            "users/list": (self.v_users_list, False, "admin"),
+            "users/add": (self.v_users_add, False, "admin"),
+            "users/update": (self.v_users_update, False, "admin"),
+            "users/remove": (self.v_users_remove, False, "admin"),
         }
-        lease_verbs: dict[str, Handler] = {
-            "enable": self.v_enable, "disable": self.v_disable, "reset": self.v_reset,
-            "override": self.v_override, "jog": self.v_jog, "move": self.v_move,
-            "drives/restart": self.v_drive_restart, "drives/inject_fault": self.v_inject,
-            "trace/record": self.v_trace_record,
-        }
-        for verb, handler in open_verbs.items():
-            self.handlers[verb] = (handler, False)
-        for verb, handler in lease_verbs.items():
-            self.handlers[verb] = (handler, True)
         if self.recipes is not None:
-            for verb, (handler, needs) in self.recipes.handlers().items():
-                self.handlers[f"recipes/{verb}"] = (handler, needs)
+            for verb, entry in self.recipes.handlers().items():
+                verbs[f"recipes/{verb}"] = entry
+        self.handlers = verbs
 
     def _on_query(self, query: zenoh.Query) -> None:
         # Zenoh calls back on one thread: a verb that waits (move with wait, enable) must not
@@ -167,11 +186,14 @@ class ApiService:
         if entry is None:
             return {"ok": False, "error": f"unknown verb {verb!r} (known: "
                                           f"{', '.join(sorted(self.handlers))})"}
-        handler, needs_lease = entry
+        handler, needs_lease, role = entry
         try:
             payload = parse_payload(raw)
+            caller = self.auth.require(verb, role, _field_of(payload, "token"))
+            payload["_caller"] = caller
+            payload["_who"] = caller.who(str(payload.get("client", ""))[:64])
             if needs_lease:
-                payload["_holder"] = self.lease.check(_lease_of(payload), verb)
+                payload["_holder"] = self.lease.check(_field_of(payload, "lease"), verb)
             result = handler(payload)
             return result if isinstance(result, EncodedReply) else {"ok": True, **result}
         except ApiError as exc:
@@ -229,17 +251,17 @@ class ApiService:
 
     def v_acquire(self, payload: dict[str, Any]) -> dict[str, Any]:
         holder = text(payload, "holder", default=payload.get("client"), max_length=64)
-        info = self.lease.acquire(holder, _lease_of(payload))
+        info = self.lease.acquire(holder, _field_of(payload, "lease"))
         self.store.audit("control_acquire", who=holder)
         return {"holder": info.holder, "lease": info.token, "ttl_s": self.lease.ttl}
 
     def v_release(self, payload: dict[str, Any]) -> dict[str, Any]:
-        holder = self.lease.release(_lease_of(payload))
+        holder = self.lease.release(_field_of(payload, "lease"))
         self.store.audit("control_release", who=holder)
         return {"released": holder}
 
     def v_renew(self, payload: dict[str, Any]) -> dict[str, Any]:
-        return {"holder": self.lease.check(_lease_of(payload), "control/renew")}
+        return {"holder": self.lease.check(_field_of(payload, "lease"), "control/renew")}
 
     def v_control_status(self, payload: dict[str, Any]) -> dict[str, Any]:
         return {"holder": self.lease.holder()}
@@ -262,7 +284,7 @@ class ApiService:
         return dict(self.ctl.call(self.ctl.cmd_stop))
 
     def v_estop(self, payload: dict[str, Any]) -> dict[str, Any]:
-        who = str(payload.get("client", "unknown"))[:64]
+        who = payload["_who"] or "unknown"
         result = self.ctl.call(lambda: self.ctl.cmd_estop(who))
         self.store.audit("estop", who=who)
         return dict(result)
@@ -352,7 +374,7 @@ class ApiService:
         name = text(payload, "name", max_length=64)
         frame, pcs_name = frame_and_names(payload, "MCS")
         pcs = self._pcs(pcs_name)
-        who = str(payload.get("client", ""))[:64]
+        who = payload["_who"]
         if payload.get("values") is not None:
             names = AXIS_NAMES if frame == "ACS" else X_NAMES
             values = vector(payload, "values", 7, names)
@@ -386,7 +408,7 @@ class ApiService:
 
     def v_points_delete(self, payload: dict[str, Any]) -> dict[str, Any]:
         name = text(payload, "name", max_length=64)
-        who = str(payload.get("client", ""))[:64]
+        who = payload["_who"]
         with self.store.transaction():
             if not self.store.delete_point(name):
                 raise ApiError(f"name = {name!r} is not a taught point")
@@ -399,7 +421,7 @@ class ApiService:
         for field, value in (("name", name), ("new_name", new)):
             if re.fullmatch(NAME_PATTERN, value) is None:  # the store would say "old", "new"
                 raise ApiError(f"{field} = {show(value)} must match {NAME_PATTERN}")
-        who = str(payload.get("client", ""))[:64]
+        who = payload["_who"]
         with self.store.transaction():
             point = self.store.rename_point(name, new, who=who)
             self.store.audit("point_rename", who=who, detail={"name": name, "new_name": new})
@@ -464,20 +486,90 @@ class ApiService:
                            "run a recipe)")
         return {"csv": trace.to_csv(), "rows": len(trace)}
 
+    # -- users ----------------------------------------------------------------------------
     def v_login(self, payload: dict[str, Any]) -> dict[str, Any]:
         user = text(payload, "user", max_length=64)
         password = text(payload, "password", max_length=1024)
-        role = self.store.verify_user(user, password)
-        if role is None:
+        login = self.auth.login(user, password)
+        if login is None:
             self.store.audit("login_failed", who=user)
             time.sleep(0.2)
             raise ApiError(f"login refused for user = {user!r}: wrong user name or password")
+        token, role = login
         self.store.audit("login", who=user, detail={"role": role})
-        return {"user": user, "role": role}
+        return {"user": user, "role": role, "token": token}
+
+    def v_logout(self, payload: dict[str, Any]) -> dict[str, Any]:
+        user = self.auth.logout(_field_of(payload, "token"))
+        if user is not None:
+            self.store.audit("logout", who=user)
+        return {"user": user}
+
+    def v_whoami(self, payload: dict[str, Any]) -> dict[str, Any]:
+        caller: Caller = payload["_caller"]
+        return {"user": caller.user or (LOCAL_PENDANT_USER if caller.local_pendant else None),
+                "role": caller.role, "local_pendant": caller.local_pendant}
+
+    def v_verbs(self, payload: dict[str, Any]) -> dict[str, Any]:
+        return {"verbs": {verb: {"role": role, "lease": lease}
+                          for verb, (_, lease, role) in sorted(self.handlers.items())}}
+
+    def v_users_list(self, payload: dict[str, Any]) -> dict[str, Any]:
+        return {"users": [u.as_dict() for u in self.store.list_users()]}
+
+    def _role_field(self, payload: dict[str, Any]) -> Role:
+        return cast(Role, text(payload, "role", choices=ROLES))
+
+    def v_users_add(self, payload: dict[str, Any]) -> dict[str, Any]:
+        name = text(payload, "name", max_length=64)
+        role = self._role_field(payload)
+        password = text(payload, "password", max_length=1024)
+        who = payload["_who"]
+        with self.store.transaction():
+            user = self.store.add_user(name, password, role, who=who)
+            self.store.audit("user", who=who, detail={"add": name, "role": role})
+        return {"user": user.as_dict()}
+
+    def v_users_update(self, payload: dict[str, Any]) -> dict[str, Any]:
+        name = text(payload, "name", max_length=64)
+        role = self._role_field(payload) if payload.get("role") is not None else None
+        password = optional_text(payload, "password")
+        if role is None and password is None:
+            raise ApiError("users/update needs role or password (or both)")
+        self._keep_an_admin(name, role)
+        who = payload["_who"]
+        with self.store.transaction():
+            user = self.store.update_user(name, password=password, role=role, who=who)
+            self.store.audit("user", who=who, detail={"update": name, "role": role,
+                                                      "password": password is not None})
+        if password is not None:
+            self.auth.logout_user(name)
+        return {"user": user.as_dict()}
+
+    def v_users_remove(self, payload: dict[str, Any]) -> dict[str, Any]:
+        name = text(payload, "name", max_length=64)
+        self._keep_an_admin(name, None)
+        who = payload["_who"]
+        with self.store.transaction():
+            if not self.store.delete_user(name):
+                raise ApiError(f"name = {name!r} is not a user")
+            self.store.audit("user", who=who, detail={"remove": name})
+        self.auth.logout_user(name)
+        return {"removed": name}
+
+    def _keep_an_admin(self, name: str, new_role: Role | None) -> None:
+        """Refuse to remove or demote the last admin (users are managed only by admins)."""
+        if new_role == "admin" or self.store.user_role(name) != "admin":
+            return
+        admins = [u.name for u in self.store.list_users() if u.role == "admin"]
+        if admins == [name]:
+            raise ApiError(f"name = {name!r} is the last admin: add another admin first (or "
+                           "use 'agebot users' on the cell's host)")
 
 
-def _lease_of(payload: dict[str, Any]) -> str | None:
-    value = payload.get("lease")
+def _field_of(payload: dict[str, Any], field: str) -> str | None:
+    """A string field of the payload (``lease``, ``token``), or None."""
+    value = payload.get(field)
     return value if isinstance(value, str) else None
 
 

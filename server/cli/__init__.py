@@ -2,7 +2,8 @@
 
 Subcommands: ``serve`` (the whole cell), ``drive`` (one drive process), ``controller`` (the
 controller process with the API and the store), ``hmi`` (the operator HMI process), ``check``
-(pre-flight check of a recipe), ``simulate`` (a recipe in virtual time through the full stack).
+(pre-flight check of a recipe), ``simulate`` (a recipe in virtual time through the full stack),
+``users`` (the cell's users and roles).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ COMMANDS = {
     "hmi": ("server.hmi.process", "the operator HMI (started by serve)"),
     "check": ("server.cli.recipe_cmd", "pre-flight check of a recipe"),
     "simulate": ("server.cli.simulate", "run a recipe in virtual time through the full stack"),
+    "users": ("server.cli.users", "add, list, change and remove the cell's users"),
 }
 
 

@@ -73,6 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--http-port", type=int, default=8080, help="HMI port (default 8080)")
     parser.add_argument("--secure", default=None, metavar="CONFIG",
                         help="security profile (users, passwords, ACL) as YAML")
+    parser.add_argument("--no-examples", action="store_true",
+                        help="do not put the example recipes (recipes/*.yaml) in the store")
     parser.add_argument("--no-drives", action="store_true", help=argparse.SUPPRESS)
     return parser
 
@@ -112,10 +114,11 @@ class Supervisor:
     def endpoints(self) -> list[str]:
         return list(self.args.connect or self.args.listen or [DEFAULT_ENDPOINT])
 
-    def direct_link(self) -> bool:
-        """Whether scripts on this host may link to the controller directly: an open cell whose
-        embedded router only listens on loopback (a router does not forward between peers, so
-        a peer elsewhere could not reach a controller that is a peer on loopback)."""
+    def local_cell(self) -> bool:
+        """Whether this is an open cell whose embedded router only listens on loopback: then
+        scripts on this host may link to the controller directly (a router does not forward
+        between peers, so a peer elsewhere could not reach a controller that is a peer on
+        loopback), and the cell is a local pendant (docs/security.md)."""
         a = self.args
         return not a.secure and not a.connect and all(map(is_loopback, self.endpoints()))
 
@@ -145,7 +148,7 @@ class Supervisor:
             self.router = open_session("router", listen=self.endpoints(), **router_options)
             note = "with user/password authentication and ACL" if secure else \
                 "OPEN: no authentication (loopback default; use --secure to lock it)"
-            if self.direct_link():
+            if self.local_cell():
                 note += "; scripts on this host link to the controller directly"
             print(f"agebot: Zenoh router on {', '.join(self.endpoints())}, {note}", flush=True)
         self.session = open_session("client", connect=self.endpoints(), **credentials)
@@ -166,8 +169,10 @@ class Supervisor:
                  "--trace-budget-mb", repr(a.trace_budget_mb)]
         if a.cell:
             extra += ["--cell", a.cell]
-        if self.direct_link():
-            extra += ["--direct-link", DIRECT_LINK_ENDPOINT]
+        if self.local_cell():
+            extra += ["--direct-link", DIRECT_LINK_ENDPOINT, "--local-pendant"]
+        if a.no_examples:
+            extra.append("--no-examples")
         self.children["controller"] = Child("controller", self._child_argv("controller", *extra))
         if not a.no_drives:
             params, _ = load_robot_config(a.config)

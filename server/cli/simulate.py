@@ -78,6 +78,10 @@ def _display(joints: list[float] | tuple[float, ...]) -> list[float]:
     return [v * (180.0 / np.pi if ROTARY_AXES[i] else 1000.0) for i, v in enumerate(joints)]
 
 
+SIMULATE_USER = "agebot-simulate"
+"""The engineer that uploads and runs the recipe in the simulated cell."""
+
+
 class Cell:
     """The processes of one simulated cell; a context manager that always cleans up."""
 
@@ -103,7 +107,7 @@ class Cell:
 
         hold_cpu_wakeup_latency()  # lockstep round trips wake threads all the time
         self.router = open_session("router", listen=[self.endpoint])
-        extra = ["--data-dir", str(self.data_dir)]
+        extra = ["--data-dir", str(self.data_dir), "--no-examples"]
         if not self.args.trace:  # the scratch data dir goes with the cell: no 2 kHz CSV
             extra.append("--no-run-traces")
         if self.args.cell:
@@ -211,6 +215,19 @@ def _store_points(data_dir: Path, points: dict[str, dict[str, Any]]) -> None:
         store.close()
 
 
+def _scratch_engineer(data_dir: Path) -> tuple[str, str]:
+    """An engineer of the simulated cell's scratch store (it uploads the recipe):
+    its name and a random password."""
+    import secrets
+
+    from server.store import Store
+
+    password = secrets.token_hex(16)
+    with Store(data_dir) as store:
+        store.add_user(SIMULATE_USER, password, "engineer", who="agebot simulate")
+    return SIMULATE_USER, password
+
+
 def simulate(args: argparse.Namespace, checking: Future[CheckReport],
              points: dict[str, dict[str, Any]], start: list[float] | None) -> dict[str, Any]:
     """Run the recipe through the stack once ``checking`` (its pre-flight check, which runs
@@ -233,9 +250,11 @@ def simulate(args: argparse.Namespace, checking: Future[CheckReport],
     with _scratch_dir() as data_dir:
         if points:
             _store_points(data_dir, points)
+        user, password = _scratch_engineer(data_dir)
         with Cell(args, endpoint, start, data_dir):
             robot = _connect(endpoint)
             try:
+                robot.login(user, password)
                 sub = robot.subscribe_state(progress.on_state)
                 robot.acquire("agebot-simulate")
                 robot.enable()

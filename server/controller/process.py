@@ -52,6 +52,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--direct-link", default=None, metavar="ENDPOINT",
                         help="also listen on ENDPOINT as a Zenoh peer, so that scripts on this "
                         "host link to the controller directly (serve: open cell on loopback)")
+    parser.add_argument("--local-pendant", action="store_true",
+                        help="an open cell on loopback: while it has no users, a client that "
+                        "is not logged in has the operator role (serve sets it)")
+    parser.add_argument("--no-examples", action="store_true",
+                        help="do not put the example recipes in the store")
     add_trace_arguments(parser)
     parser.add_argument("--no-run-traces", action="store_true",
                         help="keep no 2 kHz trace file of recipe runs, only each run's trace "
@@ -72,6 +77,7 @@ class ControllerProcess:
         self.args = args
         fix_mmap_threshold()  # recipe runs come and go for years
         params, _raw = load_robot_config(args.config)
+        self.params = params
         cell = load_cell_config(args.cell)
         credentials: dict[str, Any] = {}
         if args.secure:
@@ -102,7 +108,8 @@ class ControllerProcess:
                                      on_event=self.publish_event, robot_id=args.robot_id)
         self.api = ApiService(self.session, args.robot_id, self.controller, self.store, params,
                               cell, restart_drive=self.restart_drive,
-                              recipes=self._recipes(params, cell))
+                              recipes=self._recipes(params, cell),
+                              local_pendant=args.local_pendant and not args.secure)
         self._token = self.session.liveliness().declare_token(
             keys.controller_alive_key(args.robot_id))
         self.stop_event = threading.Event()
@@ -157,6 +164,9 @@ class ControllerProcess:
         quiet_gc()
         sys.setswitchinterval(0.001)  # a planning API thread yields the GIL to the loop often
         self.controller.start()
+        if self.api.recipes is not None and not self.args.no_examples:
+            threading.Thread(target=self._seed_examples, name="agebot-examples",
+                             daemon=True).start()
         made = self.controller.snapshot_made
         published = -1
         while not self.stop_event.is_set():
@@ -172,6 +182,20 @@ class ControllerProcess:
                 self._state_pub.put(self.api.state_json())
                 published = number
         return 0
+
+    def _seed_examples(self) -> None:
+        """The example recipes in the store, checked from home (where the drives start)."""
+        from server.api.recipes import EXAMPLES_DIR
+
+        try:
+            names = self.api.recipes.seed_examples(EXAMPLES_DIR, np.array(self.params.home))
+        except Exception as exc:  # the cell runs on without them; the log says why
+            logging.getLogger(__name__).warning("example recipes not put in the store: %s",
+                                                exc)
+            return
+        if names:
+            print(f"agebot controller: example recipes checked and stored: {', '.join(names)}",
+                  file=sys.stderr, flush=True)
 
     def close(self) -> None:
         """Stop the loop, then undeclare and close."""

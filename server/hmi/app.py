@@ -33,6 +33,7 @@ from server.hmi.session import Session
 from server.hmi.status_bar import StatusBar
 from server.hmi.teach import TeachPanel
 from server.hmi.ui import STATIC_DIR, Ctx, Panel, guard_inputs, static_text
+from server.hmi.users import UsersPanel
 
 log = logging.getLogger(__name__)
 
@@ -69,9 +70,11 @@ class ClientUi:
             self.plots = PlotsPanel(self.ctx, gui)
         with tabs.add_tab("Login", viser.Icon.USER):
             self.login = LoginPanel(self.ctx, gui)
+            self.users = UsersPanel(self.ctx, gui)
         with tabs.add_tab("Help", viser.Icon.HELP):
             gui.add_markdown(static_text("help.md", "Help page missing (hmi_static/help.md)."))
-        panels += [self.jog, self.teach, self.recipes, self.drives, self.plots, self.login]
+        panels += [self.jog, self.teach, self.recipes, self.drives, self.plots, self.login,
+                   self.users]
         guard_inputs(self.ctx, gui)
         self.panels = panels
         self.session.listeners.append(self.refresh_role)

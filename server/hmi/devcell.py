@@ -31,15 +31,18 @@ class DevCell:
         endpoint: Zenoh endpoint to listen on (default: a free loopback port); give the old
             one to restart a cell where its clients expect it.
         extra: further ``agebot serve`` options.
+        examples: put the example recipes in the store and check them, as ``make run`` does
+            (seconds of CPU at the start; off by default, for a quiet start).
     """
 
     def __init__(self, data_dir: Path, log_path: Path, robot_id: str = "agebot1",
-                 endpoint: str | None = None, extra: list[str] | None = None) -> None:
+                 endpoint: str | None = None, extra: list[str] | None = None,
+                 examples: bool = False) -> None:
         self.data_dir = Path(data_dir)
         self.log_path = Path(log_path)
         self.robot_id = robot_id
         self.endpoint = endpoint or f"tcp/127.0.0.1:{free_port()}"
-        self.extra = list(extra or [])
+        self.extra = list(extra or []) + ([] if examples else ["--no-examples"])
         self.process: subprocess.Popen[bytes] | None = None
         self._log: IO[bytes] | None = None
 

@@ -8,13 +8,7 @@ import viser
 
 from server.hmi.session import Refused
 from server.hmi.ui import Ctx, Panel, esc
-
-ROLE_TEXT = {
-    "viewer": "watch, preview, download traces, E-STOP",
-    "operator": "jog, move, run recipes, enable/reset (with control)",
-    "engineer": "everything an operator does, plus teach points, upload recipes and "
-                "commission drives",
-}
+from server.roles import ROLE_TEXT
 
 
 def mask_css(uuid: str) -> str:

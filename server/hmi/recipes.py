@@ -84,8 +84,9 @@ def progress_text(program: dict[str, Any]) -> str:
     """``step 3/42 | chamber washing | spray on | 63 s left`` for the progress line."""
     if program.get("kind") != "recipe":
         return "no recipe running"
-    bits = [f"recipe {program.get('recipe')}",
-            f"step {program.get('step', '?')}/{program.get('steps', '?')}"]
+    step = program.get("step")
+    shown = step + 1 if isinstance(step, int) else "?"  # the state counts steps from 0
+    bits = [f"recipe {program.get('recipe')}", f"step {shown} of {program.get('steps', '?')}"]
     if program.get("segment"):
         bits.append(str(program.get("segment")))
     if program.get("chamber"):
@@ -187,6 +188,20 @@ class RecipesPanel(Panel):
         name = choice(self.selected)
         return None if name == NO_RECIPE else name
 
+    def _show_stored(self, stored: dict[str, Any]) -> None:
+        """The stored check of the recipe picked in the list (examples say so)."""
+        name = str(stored.get("name"))
+        self._shown = (name, stored.get("version"), stored.get("check") is not None)
+        kind = "example recipe" if stored.get("example") else f"version {stored.get('version')}"
+        if stored.get("check") is None:
+            self.ctx.set(self.report, "content",
+                         f'<div class="ag-check" data-ok="pending"><b>{esc(name)}</b> '
+                         f"({esc(kind)}): the cell is checking it</div>")
+            return
+        self.ctx.set(self.report, "content", check_html(stored["check"], f"{name} ({kind}):"))
+
+    _shown: tuple[str, Any, bool] | None = None
+
     def _preview(self, event: viser.GuiEvent) -> None:
         if not self._mine(event):
             return
@@ -250,6 +265,11 @@ class RecipesPanel(Panel):
         sync_options(self.selected, names or (NO_RECIPE,), self._pending_select)
         if self._pending_select in names:
             self._pending_select = None
+        picked = str(self.selected.value)
+        stored = next((r for r in self.ctx.app.recipes if r.get("name") == picked), None)
+        if stored is not None and self._shown != (picked, stored.get("version"),
+                                                  stored.get("check") is not None):
+            self._show_stored(stored)  # a new pick, version or check result
         self.ctx.set(self.history, "content", runs_html(self.ctx.app.runs))
         program = (state or {}).get("program") or {}
         running = program.get("kind") == "recipe"

@@ -1,13 +1,15 @@
 """One browser's session: its role, its login and its control lease.
 
-Every panel callback runs server-side and goes through :meth:`Session.require`, which checks the
-session's role and, for anything that moves the robot, that this session holds the control
-lease (DESIGN.md section 4). A forged GUI message from a viewer therefore reaches
-:meth:`require` and stops there. Roles, from least to most privileged:
+The cell's API enforces every role (:mod:`server.roles`); the HMI mirrors it so that a button
+a role may not use is disabled and says why. Every panel callback goes through
+:meth:`Session.require`, which checks the session's role and, for anything that moves the
+robot, that this session holds the control lease: a forged GUI message from a viewer stops
+there, and would be refused by the cell anyway.
 
-- ``viewer`` (default): watches, previews, downloads traces, may press E-STOP;
-- ``operator``: jogs, moves, runs recipes, enables and resets;
-- ``engineer``: also teaches points, uploads recipes and commissions the drives.
+A browser that logs in or takes control gets a connection of its own to the cell
+(:attr:`Session.control`): it carries the login's token and the lease. Without a login the
+browser is anonymous: on a local pendant (an HMI and a cell on loopback, with no users yet) the
+cell gives it the operator role, elsewhere it is a viewer.
 """
 
 from __future__ import annotations
@@ -20,20 +22,13 @@ from collections.abc import Callable
 from typing import Any
 
 from server.hmi.link import CellClient, CellLink
+from server.roles import ROLES, role_at_least
 
 log = logging.getLogger(__name__)
-
-ROLES: tuple[str, ...] = ("viewer", "operator", "engineer")
-"""HMI roles, from least to most privileged."""
 
 
 class Refused(Exception):
     """An HMI action is not allowed for this session; the message says why."""
-
-
-def role_at_least(role: str, needed: str) -> bool:
-    """True if ``role`` grants what ``needed`` grants."""
-    return ROLES.index(role) >= ROLES.index(needed)
 
 
 class Session:
@@ -42,8 +37,9 @@ class Session:
     Args:
         link: the shared cell link.
         client_id: viser client id.
-        local_pendant: True when this HMI serves loopback only: with no users configured,
-            ``Take control`` grants the operator role as a local pendant would.
+        local_pendant: True when this HMI serves loopback only: then a browser that is not
+            logged in has the cell's anonymous role (operator on a local cell without users);
+            an HMI reachable from elsewhere keeps such a browser a viewer.
     """
 
     def __init__(self, link: CellLink, client_id: int, local_pendant: bool = True) -> None:
@@ -105,51 +101,58 @@ class Session:
         return client
 
     # -- role and control -----------------------------------------------------------------
-    def users_configured(self) -> bool:
-        """Whether HMI users exist in the store (``users/exists``).
+    def _own_client(self) -> CellClient:
+        """This browser's own connection (its token and lease), opened when first needed."""
+        if self.control is None:
+            try:
+                self.control = self.link.open_client(self.holder)
+            except Exception as exc:
+                raise Refused(f"cannot reach the cell ({exc})") from exc
+        return self.control
 
-        When the cell cannot tell (no connection, or an API without that verb), the answer is
-        True: control then needs a login, never the anonymous local-pendant shortcut.
-        """
+    def anonymous_role(self) -> str:
+        """The role the cell gives this browser without a login: operator on a local pendant
+        cell without users, else viewer (also when the cell cannot tell)."""
+        if not self.local_pendant:
+            return "viewer"
         client = self.link.client
         if client is None:
-            return True
+            return "viewer"
         try:
-            reply = client.call("users/exists")
+            role = str(client.call("auth/whoami").get("role", "viewer"))
         except Exception:
-            return True
-        return bool(reply.get("exists", True))
+            return "viewer"
+        return role if role in ROLES else "viewer"
 
     def login(self, user: str, password: str) -> str:
-        """Check the credentials with the cell; the session takes the returned role.
+        """Log in with the cell; the session takes the returned role.
 
         Raises:
             Refused: on wrong credentials or no connection.
         """
-        client = self.link.client
-        if client is None:
-            raise Refused("login: no connection to the controller")
         user = user.strip()
         if not user:
             raise Refused("login: the user name is empty")
-        try:
-            reply = client.login(user, password)
-        except Exception as exc:
-            raise Refused(f"login as {user!r} failed: {_reason(exc)}") from exc
-        role = str(reply.get("role", "viewer"))
-        if role not in ROLES:
-            raise Refused(f"login: the cell answered role = {role!r}, expected one of "
-                          f"{', '.join(ROLES)}")
         with self._lock:
+            try:
+                reply = self._own_client().login(user, password)
+            except Refused:
+                raise
+            except Exception as exc:
+                raise Refused(f"login as {user!r} failed: {_reason(exc)}") from exc
+            role = str(reply.get("role", "viewer"))
+            if role not in ROLES:
+                raise Refused(f"login: the cell answered role = {role!r}, expected one of "
+                              f"{', '.join(ROLES)}")
             self.user = user
             self.role = role
         self._changed()
         return role
 
     def logout(self) -> None:
-        """Back to viewer; gives control back."""
-        self.release_control()
+        """Back to anonymous viewer; gives control back."""
         with self._lock:
+            self._drop_control()
             self.user = None
             self.role = "viewer"
         self._changed()
@@ -157,38 +160,42 @@ class Session:
     def take_control(self) -> None:
         """Acquire the control lease for this browser.
 
-        A viewer on a local pendant (loopback, no users configured) becomes operator;
-        otherwise control needs a login with the operator or engineer role.
+        Without a login the session takes the cell's anonymous role first (operator on a local
+        pendant cell without users); control needs the operator role.
 
         Raises:
             Refused: saying what is missing, or who holds control.
         """
         with self._lock:
-            if self.role == "viewer":
-                if self.local_pendant and not self.users_configured():
-                    self.role = "operator"
-                    self.user = self.user or "local pendant"
-                else:
-                    raise Refused("take control refused: log in as operator or engineer first")
-            if self.control is None:
-                try:
-                    self.control = self.link.open_client(self.holder)
-                except Exception as exc:
-                    raise Refused(f"take control: cannot reach the cell ({exc})") from exc
+            if self.user is None:
+                self.role = self.anonymous_role()
+            if not role_at_least(self.role, "operator"):
+                raise Refused(f"take control refused: needs the operator role, this browser "
+                              f"has {self.role}; log in as an operator or engineer first")
+            client = self._own_client()
             try:
-                self.control.acquire(self.holder)
+                client.acquire(self.holder)
             except Exception as exc:
-                self._drop_control()
+                if self.user is None:
+                    self._drop_control()
                 raise Refused(f"take control refused: {_reason(exc)}") from exc
         self._changed()
 
     def release_control(self) -> None:
-        """Give the lease back and close this session's own connection."""
+        """Give the lease back; a browser that is not logged in also closes its connection."""
         with self._lock:
-            self._drop_control()
+            control = self.control
+            if control is not None:
+                with contextlib.suppress(Exception):
+                    control.jog_stop()
+                with contextlib.suppress(Exception):
+                    control.release()
+                if self.user is None:
+                    self._drop_control()
         self._changed()
 
     def _drop_control(self) -> None:
+        """Stop a jog, give the lease back, end the login and close the own connection."""
         control, self.control = self.control, None
         if control is None:
             return
@@ -196,6 +203,9 @@ class Session:
             control.jog_stop()
         with contextlib.suppress(Exception):
             control.release()
+        if self.user is not None:
+            with contextlib.suppress(Exception):
+                control.logout()
         with contextlib.suppress(Exception):
             control.close()
 
@@ -214,7 +224,8 @@ class Session:
 
     def describe(self) -> str:
         """``operator 'anna', holds control`` for the status bar."""
-        who = f" {self.user!r}" if self.user else ""
+        who = f" {self.user!r}" if self.user else (" (local pendant)" if self.role != "viewer"
+                                                   else "")
         return f"{self.role}{who}" + (", holds control" if self.holds_lease() else "")
 
 

@@ -1,4 +1,4 @@
-"""SQLite store of the cell (points, PCS frames, recipes, runs, audit log, HMI users).
+"""SQLite store of the cell (points, PCS frames, recipes, runs, audit log, users).
 
 See :mod:`server.store.db` for the storage guarantees (WAL, ``synchronous=FULL``, one transaction
 per write, versioned schema) and the thread-safety model (one connection behind a lock).

@@ -1,4 +1,4 @@
-"""SQLite store of the cell: taught points, PCS frames, recipes, runs, audit log and HMI users.
+"""SQLite store of the cell: taught points, PCS frames, recipes, runs, audit log and users.
 
 One file, ``<data_dir>/agebot.sqlite3``, on the standard library's :mod:`sqlite3`:
 
@@ -39,17 +39,15 @@ from typing import Any, Literal, cast, get_args
 
 from agebot_core.errors import AgebotError
 from agebot_core.params import AXIS_NAMES, X_NAMES
+from server.roles import ROLES, Role
 
 DB_FILENAME = "agebot.sqlite3"
 """Name of the database file inside ``data_dir``."""
 
 Frame = Literal["ACS", "MCS", "PCS"]
-Role = Literal["viewer", "operator", "engineer"]
 Outcome = Literal["running", "completed", "aborted", "failed", "interrupted"]
 
 FRAMES: tuple[str, ...] = get_args(Frame)
-ROLES: tuple[str, ...] = get_args(Role)
-"""HMI roles, from least to most privileged."""
 OUTCOMES: tuple[str, ...] = get_args(Outcome)
 FINAL_OUTCOMES: tuple[str, ...] = ("completed", "aborted", "failed")
 """Outcomes that :meth:`Store.finish_run` accepts."""
@@ -173,7 +171,24 @@ _V2 = _sql(
 )
 """v2: HMI users and roles, who started a run, audit index on time."""
 
-MIGRATIONS: tuple[Migration, ...] = (_V1, _V2)
+_V3 = _sql(
+    """CREATE TABLE users_v3 (
+        name TEXT PRIMARY KEY,
+        role TEXT NOT NULL CHECK (role IN ('viewer', 'operator', 'engineer', 'admin')),
+        password_hash TEXT NOT NULL,
+        created_unix_s REAL NOT NULL,
+        updated_unix_s REAL NOT NULL,
+        who TEXT NOT NULL DEFAULT ''
+    )""",
+    "INSERT INTO users_v3 SELECT name, role, password_hash, created_unix_s, updated_unix_s, who "
+    "FROM users",
+    "DROP TABLE users",
+    "ALTER TABLE users_v3 RENAME TO users",
+    "ALTER TABLE recipe_versions ADD COLUMN example INTEGER NOT NULL DEFAULT 0",
+)
+"""v3: the admin role; recipe versions that are the project's examples."""
+
+MIGRATIONS: tuple[Migration, ...] = (_V1, _V2, _V3)
 """Migration ``i`` takes the schema from version ``i`` to ``i + 1``."""
 SCHEMA_VERSION = len(MIGRATIONS)
 
@@ -284,6 +299,8 @@ class RecipeVersion:
     uploaded_unix_s: float
     check: dict[str, Any] | None
     """Last check result (``{"ok": bool, "report": ...}``) or None if never checked."""
+    example: bool = False
+    """One of the project's example recipes, put in the store by the cell (not uploaded)."""
 
     def as_dict(self, with_text: bool = True) -> dict[str, Any]:
         """JSON-ready dict, optionally without the text."""
@@ -331,7 +348,7 @@ class AuditEntry:
 
 @dataclass(frozen=True)
 class User:
-    """An HMI user (never carries the password hash)."""
+    """A user of the cell (never carries the password hash)."""
 
     name: str
     role: Role
@@ -747,7 +764,8 @@ class Store:
     # -- recipes -----------------------------------------------------------------------------
 
     def upload_recipe(self, name: str, text: str, *, who: str = "",
-                      check: Mapping[str, Any] | None = None) -> RecipeVersion:
+                      check: Mapping[str, Any] | None = None,
+                      example: bool = False) -> RecipeVersion:
         """Store a recipe's YAML as the next version of ``name``.
 
         Args:
@@ -755,6 +773,7 @@ class Store:
             text: the YAML, at most :data:`MAX_RECIPE_BYTES` in UTF-8.
             who: user or client that uploaded it.
             check: check result, ``{"ok": bool, "report": ...}`` (JSON), if checked already.
+            example: the version is one of the project's example recipes.
 
         Returns:
             The new version (1 for a new name).
@@ -774,10 +793,11 @@ class Store:
             version = self._execute("SELECT COALESCE(MAX(version), 0) + 1 FROM recipe_versions "
                                     "WHERE name = ?", (name,)).fetchone()[0]
             self._execute("INSERT INTO recipe_versions (name, version, text, sha256, who, "
-                          "uploaded_unix_s, check_json) VALUES (?, ?, ?, ?, ?, ?, ?)",
-                          (name, version, text, sha, who, now, check_json))
+                          "uploaded_unix_s, check_json, example) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                          (name, version, text, sha, who, now, check_json, int(example)))
         return RecipeVersion(name, int(version), text, sha, who, now,
-                             None if check_json is None else json.loads(check_json))
+                             None if check_json is None else json.loads(check_json),
+                             bool(example))
 
     @staticmethod
     def _check_result(check: Any) -> str:
@@ -799,12 +819,12 @@ class Store:
             if n == 0:
                 raise StoreError(f"recipe {name!r} has no version {version!r}")
 
-    _RECIPE_COLS = "name, version, text, sha256, who, uploaded_unix_s, check_json"
+    _RECIPE_COLS = "name, version, text, sha256, who, uploaded_unix_s, check_json, example"
 
     @staticmethod
     def _recipe(row: tuple[Any, ...]) -> RecipeVersion:
         return RecipeVersion(row[0], int(row[1]), row[2], row[3], row[4], float(row[5]),
-                             None if row[6] is None else json.loads(row[6]))
+                             None if row[6] is None else json.loads(row[6]), bool(row[7]))
 
     def get_recipe(self, name: str, version: int | None = None) -> RecipeVersion | None:
         """The latest version of a recipe (or the given version), or None."""
@@ -1004,7 +1024,7 @@ class Store:
     # -- users -------------------------------------------------------------------------------
 
     def add_user(self, name: str, password: str, role: Role, *, who: str = "") -> User:
-        """Create an HMI user; the password is stored as a salted scrypt hash.
+        """Create a user; the password is stored as a salted scrypt hash.
 
         Raises:
             StoreError: bad name, password or role, or the user exists; nothing is written.
@@ -1071,11 +1091,18 @@ class Store:
         ok = check_password(password, stored)
         return role if ok and role is not None else None
 
+    def user_role(self, name: str) -> Role | None:
+        """The role of user ``name``, or None if there is no such user."""
+        if not isinstance(name, str) or not _NAME_RE.fullmatch(name):
+            return None
+        rows = self._query("SELECT role FROM users WHERE name = ?", (name,))
+        return cast(Role, rows[0][0]) if rows else None
+
     def list_users(self) -> list[User]:
         """All users by name (without their hashes)."""
         return [User(r[0], r[1], float(r[2]), float(r[3]), r[4]) for r in self._query(
             "SELECT name, role, created_unix_s, updated_unix_s, who FROM users ORDER BY name")]
 
     def has_users(self) -> bool:
-        """Whether any user exists (lets the HMI decide whether to ask for a login)."""
+        """Whether any user exists (a loopback cell without users is a local pendant)."""
         return bool(self._query("SELECT EXISTS (SELECT 1 FROM users)")[0][0])

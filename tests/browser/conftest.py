@@ -181,3 +181,25 @@ def open_tab(page: Any, name: str, timeout: float = 45.0) -> None:
         except Exception:
             if time.monotonic() > deadline:
                 raise
+
+
+def enable_in_hmi(page: Any, robot: Any) -> None:
+    """Reset and enable with the HMI's buttons until the cell stands enabled (standby).
+
+    ``robot`` is an API client that watches the cell. The drives may report late on a busy
+    machine, or alarms of the start may be active: then reset first, and try again.
+    """
+    deadline = time.monotonic() + 90.0
+    while robot.state()["state"] != "standby":
+        if time.monotonic() > deadline:
+            pytest.fail(f"the cell does not reach standby: {robot.state()['alarms'][-3:]}")
+        state = robot.state()
+        if state["state"] != "disabled" or state["alarms"]:
+            click(page, "Reset")
+            with contextlib.suppress(pytest.fail.Exception):
+                wait_for(lambda: robot.state()["state"] == "disabled", timeout=5.0,
+                         what="disabled after reset")
+        click(page, "Enable")
+        with contextlib.suppress(pytest.fail.Exception):
+            wait_for(lambda: robot.state()["state"] == "standby", timeout=10.0,
+                     what="standby")

@@ -180,8 +180,10 @@ class FakeCell:
                 return {"ok": True, "role": user[1]}
             if verb == "frames/list":
                 return {"ok": True, "frames": {}}
-            if verb == "users/exists":
-                return {"ok": True, "exists": bool(self.users)}
+            if verb == "auth/whoami":  # an anonymous caller: a local pendant without users
+                return {"ok": True, "role": "viewer" if self.users else "operator"}
+            if verb == "logout":
+                return {"ok": True}
             if verb == "points/list":
                 return {"ok": True, "points": list(self.points.values())}
             if verb == "points/save":
@@ -395,6 +397,9 @@ class FakeAgebot:
 
     def login(self, user: str, password: str) -> dict[str, Any]:
         return self.call("login", user=user, password=password)
+
+    def logout(self) -> dict[str, Any]:
+        return self.call("logout")
 
     def drives_restart(self, axis: str) -> dict[str, Any]:
         return self.call("drives/restart", axis=axis)

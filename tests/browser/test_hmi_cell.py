@@ -15,7 +15,17 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import HERE, choose, click, field, open_tab, running_hmi, wait_for
+from cellproc import add_user
+from conftest import (
+    HERE,
+    choose,
+    click,
+    enable_in_hmi,
+    field,
+    open_tab,
+    running_hmi,
+    wait_for,
+)
 from forged_client import ForgedClient
 
 from server.hmi.app import HmiApp
@@ -27,11 +37,8 @@ RECIPES = HERE / "recipes"
 
 @pytest.fixture(scope="module")
 def data_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from server.store import Store
-
     path = tmp_path_factory.mktemp("cell")
-    with Store(path) as store:
-        store.add_user(ENGINEER[0], ENGINEER[1], "engineer", who="test")
+    add_user(path, ENGINEER[0], "engineer", ENGINEER[1])  # as an admin does on the host
     return path
 
 
@@ -107,21 +114,7 @@ def _operate(page: Any, robot: Any) -> None:
 
 def _ready(page: Any, robot: Any) -> None:
     """Reset and enable through the HMI until the cell stands enabled (standby)."""
-    deadline = time.monotonic() + 90.0
-    while _state(robot)["state"] != "standby":
-        # the drives may have reported late on this busy machine: reset, then enable
-        if time.monotonic() > deadline:
-            pytest.fail(f"the cell does not reach standby: {_state(robot)['alarms'][-3:]}")
-        state = _state(robot)
-        if state["state"] != "disabled" or state["alarms"]:
-            click(page, "Reset")
-            with contextlib.suppress(pytest.fail.Exception):
-                wait_for(lambda: _state(robot)["state"] == "disabled", timeout=5.0,
-                         what="disabled after reset")
-        click(page, "Enable")
-        with contextlib.suppress(pytest.fail.Exception):
-            wait_for(lambda: _state(robot)["state"] == "standby", timeout=10.0,
-                     what="standby")
+    enable_in_hmi(page, robot)
 
 
 def _start_jog(page: Any, robot: Any, hmi: HmiApp, label: str) -> None:

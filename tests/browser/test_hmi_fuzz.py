@@ -34,7 +34,7 @@ from collections.abc import Callable, Iterator
 from typing import Any
 
 import pytest
-from cellproc import Cell, running_cell
+from cellproc import Cell, add_user, running_cell
 from conftest import HERE, running_hmi
 from forged_client import ForgedClient
 from hypothesis import HealthCheck, Phase, assume, given, settings
@@ -68,11 +68,8 @@ SETTINGS = settings(max_examples=EXAMPLES, deadline=None, derandomize=True, data
 # -- the cell, the HMI and the forged browser --------------------------------------------------
 @pytest.fixture(scope="module")
 def cell(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cell]:
-    from server.store import Store
-
     data = tmp_path_factory.mktemp("hmi-fuzz")
-    with Store(data) as store:
-        store.add_user(ENGINEER[0], ENGINEER[1], "engineer", who="test")
+    add_user(data, ENGINEER[0], "engineer", ENGINEER[1])  # as an admin does on the host
     yield from running_cell(data)
 
 

@@ -88,7 +88,8 @@ def test_a_viewer_is_refused_every_motion_with_a_message(cell: FakeCell) -> None
     session = Session(_link(cell), 1, local_pendant=False)
     with pytest.raises(Refused, match="jog refused: the viewer role may not do this"):
         session.require("jog", "operator", lease=True)
-    with pytest.raises(Refused, match="log in as operator or engineer first"):
+    with pytest.raises(Refused, match="needs the operator role, this browser has viewer; log "
+                                      "in as an operator or engineer first"):
         session.take_control()
     assert session.require("E-STOP", "viewer") is not None
 
@@ -240,4 +241,4 @@ def test_tables_escape_and_show_units() -> None:
     assert "phi 90.0 deg" in html
     text = progress_text({"kind": "recipe", "recipe": "r", "step": 3, "steps": 9,
                           "chamber": "washing", "remaining_s": 12.0})
-    assert text == "recipe r | step 3/9 | chamber washing | 12 s left"
+    assert text == "recipe r | step 4 of 9 | chamber washing | 12 s left"  # counted from 1

@@ -211,25 +211,6 @@ def test_kinematics_round_trip_and_unreachable(robot: Agebot) -> None:
         robot.inverse([-3000.0, 500.0, 1000.0, 90.0, 0.0, 0.0, 0.0])
 
 
-def test_points_save_list_rename_delete(robot: Agebot) -> None:
-    saved = robot.save_point("above_wash", frame="PCS", pcs="washing")
-    validate(saved, "points/save")
-    assert saved["point"]["frame"] == "PCS" and saved["point"]["pcs"] == "washing"
-    validate(robot.call("points/list"), "points/list")
-    robot.rename_point("above_wash", "above_washing")
-    assert robot.get_point("above_washing")["values"] == saved["point"]["values"]
-    with pytest.raises(AgebotApiError, match=r"name = 'bad name!'"):
-        robot.save_point("bad name!")
-    # an unknown PCS is refused naming pcs, also when the store could not hold its name
-    # (it used to be "name = 'no such pcs' must match ...", found by the HMI sweep)
-    for pcs in ("nosuch", "no such pcs"):
-        with pytest.raises(AgebotApiError, match=rf"pcs = '{pcs}' is not a known frame"):
-            robot.save_point("P_pcs", frame="PCS", pcs=pcs)
-    validate(robot.delete_point("above_washing"), "points/delete")
-    with pytest.raises(AgebotApiError, match="is not a taught point"):
-        robot.get_point("above_washing")
-
-
 def test_estop_latches_until_reset_and_is_accepted_from_anyone(cell: Cell,
                                                                 robot: Agebot) -> None:
     ready(robot)

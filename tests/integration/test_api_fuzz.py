@@ -71,6 +71,8 @@ FAULTS = ("overcurrent", "encoder_freeze", "following_error")
 MOVE_TYPES = moves.MOVE_TYPES
 LEASE = "__LEASE__"
 """A marker replaced by the fuzzer's current lease token in the bytes sent."""
+TOKEN = "__TOKEN__"
+"""A marker replaced by the fuzzer's login token (the engineer role) in the bytes sent."""
 HUGE = "__HUGE__"
 """A marker replaced by the JSON number ``1e400`` (Python parses it as inf) in the bytes."""
 
@@ -95,7 +97,9 @@ FIELDS: dict[str, tuple[str, ...]] = {
     "points/delete": ("name", "client"), "points/rename": ("name", "new_name", "client"),
     "frames/list": (),
     "kinematics/forward": ("joints",), "kinematics/inverse": ("X", "elbow"),
-    "login": ("user", "password"),
+    "login": ("user", "password"), "logout": ("token",), "auth/whoami": (),
+    "auth/verbs": (), "users/list": (), "users/add": ("name", "role", "password"),
+    "users/update": ("name", "role", "password"), "users/remove": ("name",),
     "drives/restart": ("axis", "position"),
     "drives/inject_fault": ("axis", "fault", "value"),
     "trace/record": ("on",), "trace/last": (),
@@ -113,7 +117,7 @@ SUCCESS_OK = frozenset({
     "override", "jog", "points/list", "points/get", "points/save", "points/delete",
     "points/rename", "frames/list", "kinematics/forward", "kinematics/inverse", "trace/last",
     "recipes/list", "recipes/runs", "recipes/preview", "recipes/get", "recipes/resume",
-    "recipes/abort"})
+    "recipes/abort", "logout", "auth/whoami", "auth/verbs"})
 """Verbs whose success with a fuzzed payload is documented and harmless at a standstill
 (``jog`` only as ``{"stop": true}``, the oracle skips every other accepted jog)."""
 ERROR_EXTRAS = {"recipes/upload": {"check"}, "recipes/check": {"check"},
@@ -140,7 +144,7 @@ class Fuzzer:
 
     def __init__(self, cell: Cell) -> None:
         self.cell = cell
-        self.robot = cell.operator(HOLDER)
+        self.robot = cell.operator(HOLDER, role="engineer")
         assert self.robot.state()["state"] == "standby"
         self.saved = self.robot.save_point(REF_POINT, frame="ACS", values=REF_VALUES)["point"]
         state = self.robot.state()
@@ -167,6 +171,7 @@ class Fuzzer:
     def query(self, verb: str, payload: bytes) -> tuple[dict[str, Any], float]:
         """Send ``payload`` (the lease marker replaced); the reply and how long it took [s]."""
         payload = payload.replace(f'"{LEASE}"'.encode(), self.hold_lease())
+        payload = payload.replace(f'"{TOKEN}"'.encode(), json.dumps(self.robot._token).encode())
         t0 = time.monotonic()
         replies = self.robot.session.get(keys.api_key(self.robot.robot_id, verb),
                                          payload=payload, timeout=REPLY_BOUND_S)
@@ -308,6 +313,7 @@ GOOD: dict[str, st.SearchStrategy[Any]] = {
     "name": names, "new_name": names, "holder": names, "client": names, "user": names,
     "password": st.text(max_size=40), "motion_id": st.text(max_size=12),
     "source": st.text(max_size=300), "lease": st.text(max_size=30),
+    "token": st.text(max_size=40), "role": st.sampled_from(("viewer", "admin", "root", "")),
     "text": recipe_texts,
     "relative": st.one_of(json_values, st.fixed_dictionaries({
         "frame": st.sampled_from((*FRAMES, "nope")), "index": st.integers(-10, 10),
@@ -360,6 +366,8 @@ def requests(draw: st.DrawFn, verb: str) -> tuple[Any, bytes]:
                           "nested": [[1.0, 2.0, 3.0]] * (n // 24)}[filler]
     if verb in LEASE_VERBS and draw(st.integers(0, 9)) < 8:
         payload["lease"] = LEASE
+    if verb != "logout" and draw(st.integers(0, 9)) < 8:  # a fuzzed logout ends no login
+        payload["token"] = TOKEN
     return payload, _dumps(payload)
 
 
@@ -418,8 +426,8 @@ def would_act(verb: str, raw: bytes, standstill: np.ndarray) -> bool:
         payload = parse_payload(raw)  # b"" and b" {} " are objects too
     except ApiError:
         return False
-    if verb != "estop" and payload.get("lease") != LEASE:
-        return False
+    if verb != "estop" and (payload.get("lease") != LEASE or payload.get("token") != TOKEN):
+        return False  # without the lease or the login (the engineer role) it is refused
     try:
         return check(payload, standstill)
     except (ApiError, AgebotError, ValueError, TypeError, KeyError, IndexError):

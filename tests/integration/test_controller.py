@@ -25,7 +25,7 @@ def cell(tmp_path_factory: pytest.TempPathFactory):
 
 @pytest.fixture()
 def robot(cell: Cell):
-    yield from operating(cell, "pytest-ctl")
+    yield from operating(cell, "pytest-ctl", role="engineer")  # injects drive faults
 
 
 def test_ptp_tracks_and_observer_matches_at_standstill(robot: Agebot) -> None:

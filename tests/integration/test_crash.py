@@ -168,7 +168,9 @@ def test_kill_9_during_a_burst_of_point_saves_keeps_every_acknowledged_one(
     clients: list[Agebot] = []
     try:
         first.wait_ready(120.0).close()
-        clients = [first.client(f"saver{k}", timeout=10.0) for k in range(BURST_THREADS)]
+        clients = [first.login("engineer", f"saver{k}") for k in range(BURST_THREADS)]
+        for c in clients:
+            c.timeout = 10.0
         threads = [threading.Thread(target=burst.run, args=(c, k), daemon=True)
                    for k, c in enumerate(clients)]
         for t in threads:
@@ -225,7 +227,8 @@ def test_kill_9_during_a_recipe_upload_keeps_the_acknowledged_version_only(
     upload: dict[str, Any] = {}
     robot: Agebot | None = None
     try:
-        robot = first.wait_ready(120.0)
+        first.wait_ready(120.0).close()
+        robot = first.engineer()
         robot.timeout = 30.0
         point = robot.save_point("kept", frame="ACS",
                                  values=[200.0, 10.0, 80.0, 5.0, 63.6, 63.6, 63.6])["point"]

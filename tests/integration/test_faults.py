@@ -36,7 +36,7 @@ def cell(tmp_path_factory: pytest.TempPathFactory):
 
 @pytest.fixture()
 def robot(cell: Cell):
-    yield from operating(cell, "pytest-faults")
+    yield from operating(cell, "pytest-faults", role="engineer")  # injects drive faults
 
 
 def _start_move(robot: Agebot) -> None:

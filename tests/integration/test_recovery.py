@@ -23,7 +23,8 @@ def test_kill_9_of_serve_keeps_the_data_and_leaves_no_stale_process(tmp_path: Pa
     data = tmp_path / "data"
     first = Cell(data)
     try:
-        robot = first.wait_ready(60.0)
+        first.wait_ready(60.0).close()
+        robot = first.engineer()
         robot.acquire()
         robot.enable()
         robot.jog_step("d1", 20.0)
