@@ -134,10 +134,19 @@ class Authenticator:
     def require(self, verb: str, needed: Role, token: str | None) -> Caller:
         """The caller, if its role is at least ``needed``.
 
+        A verb open to every role (reads, ``stop``, ``estop``) never fails on its token: with
+        a token that is no login any more it is served as an anonymous call, so that a script
+        whose login ended still stops the robot.
+
         Raises:
             RoleRefused: naming the verb, the role needed and the role held.
         """
-        caller = self.caller(token)
+        try:
+            caller = self.caller(token)
+        except RoleRefused:
+            if needed != "viewer":
+                raise
+            caller = self.caller(None)
         if not role_at_least(caller.role, needed):
             held = f"{caller.role} ({caller.user!r})" if caller.user else \
                 f"{caller.role} (not logged in)"

@@ -148,7 +148,7 @@ def test_an_admin_manages_users_and_a_removed_user_loses_its_rights(cell: Cell) 
             anna.acquire()
         admin.call("users/remove", name="anna")
         with pytest.raises(AgebotApiError, match="token is not a current login"):
-            anna.call("state")
+            anna.call("recipes/check")
         users = admin.call("users/list")["users"]
         assert "anna" not in {u["name"] for u in users}
         assert all("password" not in json.dumps(u) for u in users)
@@ -165,11 +165,14 @@ def test_an_admin_manages_users_and_a_removed_user_loses_its_rights(cell: Cell) 
 def test_a_forged_token_is_refused_and_logout_ends_a_login(cell: Cell) -> None:
     with cell.client("forger") as robot:
         with pytest.raises(AgebotApiError, match="token is not a current login"):
-            robot.call("state", token="0" * 32)
+            robot.call("control/acquire", token="0" * 32)
+        # reads, stop and E-stop take a stale token as no token: an ended login still stops
+        assert robot.call("state", token="0" * 32)["state"]["state"]
+        assert robot.call("stop", token="0" * 32)["ok"]
         robot.login("test-engineer", cell.users["test-engineer"])
         token = robot._token
         assert robot.whoami()["user"] == "test-engineer"
         robot.logout()
         assert robot.whoami()["role"] == "viewer"
         with pytest.raises(AgebotApiError, match="token is not a current login"):
-            robot.call("state", token=token)
+            robot.call("control/acquire", token=token)
