@@ -33,7 +33,7 @@ class UsersPanel(Panel):
 
     def __init__(self, ctx: Ctx, gui: viser.GuiApi) -> None:
         super().__init__(ctx)
-        self.folder = gui.add_folder("Users (admin)", visible=False)
+        self.folder = gui.add_folder("Users (admin)", expand_by_default=True, visible=False)
         with self.folder:
             self.table = gui.add_html(users_html([]))
             self.name = gui.add_text("User name", "")

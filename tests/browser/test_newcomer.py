@@ -115,7 +115,7 @@ def test_the_first_admin_comes_from_the_host_and_adds_users_in_the_hmi(
     field(page, "Password").fill("root-password")
     click(page, "Log in")
     page.wait_for_selector(".ag-login[data-role=admin]")
-    page.get_by_text("Users (admin)").first.click()
+    page.get_by_text("Users (admin)").first.wait_for()  # shown to admins, open
     field(page, "User name").fill("anna")
     choose(page, "Role", "engineer")
     field(page, "New password").fill("anna-password")
