@@ -62,8 +62,10 @@ def hmi(cell: DevCell) -> Iterator[HmiApp]:
 
 @pytest.fixture(scope="module")
 def robot(cell: DevCell) -> Iterator[Any]:
-    """An API client that only watches (and cleans up between tests)."""
+    """An API client that watches and cleans up between tests: the engineer's login (the
+    cell has a user, so it is no local pendant)."""
     with cell.client("test-observer") as r:
+        r.login(*ENGINEER)
         yield r
 
 

@@ -93,7 +93,9 @@ def test_a_new_operator_takes_control_jogs_and_runs_an_example(cell: Cell,
                  what=lambda: f"progress above 0 % (seen {seen[-3:]}, {_run_diag(robot)})")
         text = page.locator(".ag-progress").first.inner_text()
         assert f"recipe {EXAMPLE}" in text and " of " in text, text
-        click(page, "Abort")
+        # the event itself: a busy software-rendered page can keep a click "scrolling into
+        # view" for longer than the run lasts
+        page.get_by_role("button", name="Abort", exact=True).dispatch_event("click")
         wait_for(lambda: robot.recipe_runs()[0]["outcome"] != "running", timeout=60.0,
                  what=lambda: f"the run to end ({_run_diag(robot)})")
         run = robot.recipe_runs()[0]
