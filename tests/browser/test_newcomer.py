@@ -126,7 +126,9 @@ def test_the_first_admin_comes_from_the_host_and_adds_users_in_the_hmi(
     with cell.client("anna-script") as anna:
         assert anna.login("anna", "anna-password")["role"] == "engineer"
         anna.save_point("taught_by_anna", frame="ACS")
-    # the cell has users now: a browser that is not logged in is a viewer
+    # the cell has users now: a browser that is not logged in is a viewer (one page at a
+    # time: two software-rendered scenes are twice the load)
+    page.close()
     other = open_page(f"http://127.0.0.1:{cell.http_port}")
     other.wait_for_selector('.ag-status[data-connected="true"]', timeout=90_000)
     click(other, "Take control")
