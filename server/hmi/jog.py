@@ -1,9 +1,9 @@
 """Jog panel: hold-to-run buttons per coordinate in ACS, MCS or PCS, readouts, target gizmo.
 
 Hold-to-run with viser's ``on_hold``: while a button is held, the browser sends a hold message
-every 50 ms (:data:`HOLD_HZ`). The HMI renews the jog through the API every
-:data:`RENEW_S` (the cell stops a jog that is not renewed within 200 ms) for as long as hold
-messages keep coming, and stops it
+every 100 ms (:data:`HOLD_HZ`). The HMI renews the
+jog through the API every :data:`RENEW_S` (the cell stops a jog that is not renewed within
+200 ms) for as long as hold messages keep coming, and stops it
 
 - at once when the button is released (its click message),
 - at once when the browser tab closes (the websocket closes, :meth:`JogWorker.close`),
@@ -14,17 +14,22 @@ Renewing on the server side keeps the 20 Hz renewal independent of the browser's
 which a slow renderer (software WebGL) can delay by a few hundred ms. The callbacks are
 ``async`` so that viser runs them in message order on its event loop; they only queue
 commands, which one worker thread per browser sends to the cell in that order.
+
+With the environment variable ``AGEBOT_HMI_TIMING_LOG`` set to a file path, the HMI appends
+one JSON line per step of a release's way to the cell (:class:`TimingLog`): the benchmark
+``hmi_rate`` reads it to split the stop latency into its browser and HMI parts.
 """
 
 from __future__ import annotations
 
 import contextlib
+import json
 import logging
 import os
 import threading
 import time
 from collections import deque
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 import viser
@@ -41,18 +46,65 @@ from server.hmi.ui import Ctx, Panel, choice, esc, number, sync_options
 
 log = logging.getLogger(__name__)
 
-HOLD_HZ = 20.0
-"""Rate of the browser's hold messages [Hz] (a renewal every 50 ms)."""
+HOLD_HZ = 10.0
+"""Rate of the browser's hold messages [Hz], five per default hold timeout.
+
+The messages only tell the HMI that the button is still held (the HMI renews the jog itself,
+every :data:`RENEW_S`), and they cost release time: the page sends every GUI message through
+one 50 ms throttle, which only its timer opens again, so a release right after a hold message
+waits for that timer. On a page busy drawing a moving robot in software the timers run late;
+the fewer the hold messages, the more often a release finds the throttle open and goes out at
+once."""
 HOLD_TIMEOUT_S = 0.5
 """A held jog with no hold message for this long is stopped by the HMI [s]. Release and tab
 close stop at once; this only covers a browser that stalls. The environment variable
 ``AGEBOT_HMI_HOLD_TIMEOUT_S`` overrides it: a software-rendered browser on an overloaded
-machine can delay its 50 ms hold timer by more than a second (the browser tests raise it)."""
+machine can delay its hold timer by more than a second (the browser tests raise it)."""
 RENEW_S = 0.05
 """The HMI renews a held jog this often [s] (the cell's renewal deadline is 200 ms)."""
 STEP_SIZES = ("0.1", "0.5", "1", "5", "10", "50")
 """Incremental jog steps [mm or deg]."""
 FRAMES = ("ACS", "MCS", "PCS")
+
+
+class TimingLog:
+    """Monotonic time stamps of the jog's release path, as JSON lines in a file.
+
+    Each line is ``{"event": ..., "t": time.monotonic(), "client": viser client id}``
+    with ``event``
+
+    - ``release``: the release (click) message of a held button reached its callback,
+    - ``stop_call``: the worker sends the ``jog`` stop request (``why``: ``released``,
+      ``closed``, ``hold timeout`` or ``step``),
+    - ``stop_reply``: the cell answered it (the controller has taken the stop: its next frame
+      begins the ramp).
+
+    :data:`time.monotonic` is ``CLOCK_MONOTONIC``, the same clock in every process of the
+    machine, so a benchmark compares these times with its own. Off (no file) unless
+    ``AGEBOT_HMI_TIMING_LOG`` names a file.
+    """
+
+    def __init__(self, path: str | None) -> None:
+        self._lock = threading.Lock()
+        self._file: IO[str] | None = None
+        if path:
+            try:
+                self._file = open(path, "a", encoding="utf-8", buffering=1)  # noqa: SIM115
+            except OSError as exc:
+                log.warning("AGEBOT_HMI_TIMING_LOG = %r cannot be opened: %s", path, exc)
+
+    def record(self, event: str, client: int, **fields: str) -> None:
+        """Append ``event`` with the current monotonic time and ``fields`` (nothing when
+        off)."""
+        if self._file is None:
+            return
+        line = json.dumps({"event": event, "t": time.monotonic(), "client": client, **fields})
+        with self._lock:
+            self._file.write(line + "\n")
+
+
+TIMING = TimingLog(os.environ.get("AGEBOT_HMI_TIMING_LOG"))
+"""The HMI process' release timing log (see :class:`TimingLog`)."""
 
 
 class JogWorker:
@@ -160,8 +212,11 @@ class JogWorker:
         client = self.ctx.session.control
         if not was_active or client is None:
             return
+        client_id = self.ctx.session.client_id
         try:
+            TIMING.record("stop_call", client_id, why=why)
             client.jog_stop()
+            TIMING.record("stop_reply", client_id)
             self._log(f"stop:{why}")
         except Exception as exc:
             log.warning("jog stop failed: %s", exc)
@@ -472,6 +527,7 @@ class JogPanel(Panel):
             if event.client_id != session.client_id:
                 return
             if self.mode.value == "continuous":
+                TIMING.record("release", session.client_id)
                 self.worker.release()
                 return
             try:

@@ -45,6 +45,25 @@ class RobotPose:
     """Generalized coordinates X used for the wrist [m, rad], shape (7,)."""
 
 
+def along_belt(pose: RobotPose, dz: float) -> RobotPose:
+    """``pose`` with the whole robot moved by ``dz`` [m] along the belt (MCS z): the pose of
+    the same joints with ``d1`` larger by ``dz``, without their kinematics."""
+    shift = np.array([0.0, 0.0, dz])
+
+    def moved(frame: np.ndarray) -> np.ndarray:
+        out = frame.copy()
+        out[:3, 3] += shift
+        return out
+
+    x = pose.x.copy()
+    x[2] += dz
+    return RobotPose(carriage=pose.carriage + shift, joints=pose.joints + shift,
+                     link_angles=pose.link_angles, pm_base=moved(pose.pm_base),
+                     base_vertices=pose.base_vertices + shift,
+                     actuator_tips=pose.actuator_tips + shift, platform=moved(pose.platform),
+                     platform_vertices=pose.platform_vertices + shift, tcp=moved(pose.tcp), x=x)
+
+
 def link_rotation(angle: float) -> np.ndarray:
     """``Rz(angle)``: maps a link drawn along local +y onto ``(-sin a, cos a, 0)``."""
     c, s = math.cos(angle), math.sin(angle)
@@ -112,9 +131,32 @@ def robot_pose(theta: np.ndarray | list[float], p: RobotParams,
 
 
 def wxyz(rotation: np.ndarray) -> np.ndarray:
-    """Unit quaternion ``(w, x, y, z)`` of a rotation matrix (viser's convention)."""
-    q = Rotation.from_matrix(np.asarray(rotation, dtype=float)[:3, :3]).as_quat()
-    return np.array([q[3], q[0], q[1], q[2]])
+    """Unit quaternion ``(w, x, y, z)``, ``w >= 0``, of a rotation matrix (viser's convention).
+
+    Closed form (the largest of the four squared components first, for accuracy): the scene
+    converts ten rotations per state publication, and scipy's ``Rotation`` costs some 100 us
+    each against a few us here.
+    """
+    r = np.asarray(rotation, dtype=float)[:3, :3]
+    m00, m01, m02 = float(r[0, 0]), float(r[0, 1]), float(r[0, 2])
+    m10, m11, m12 = float(r[1, 0]), float(r[1, 1]), float(r[1, 2])
+    m20, m21, m22 = float(r[2, 0]), float(r[2, 1]), float(r[2, 2])
+    trace = m00 + m11 + m22
+    if trace > max(m00, m11, m22):
+        s = 2.0 * math.sqrt(max(1.0 + trace, 0.0))
+        q = (0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
+    elif m00 >= m11 and m00 >= m22:
+        s = 2.0 * math.sqrt(max(1.0 + m00 - m11 - m22, 0.0))
+        q = ((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s)
+    elif m11 >= m22:
+        s = 2.0 * math.sqrt(max(1.0 + m11 - m00 - m22, 0.0))
+        q = ((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s)
+    else:
+        s = 2.0 * math.sqrt(max(1.0 + m22 - m00 - m11, 0.0))
+        q = ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
+    out = np.array(q)
+    out /= np.linalg.norm(out)
+    return -out if out[0] < 0.0 else out
 
 
 def rotation_from_wxyz(q: np.ndarray | tuple[float, float, float, float]) -> np.ndarray:

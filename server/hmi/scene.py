@@ -3,14 +3,29 @@
 Everything shared by all browsers lives in ``server.scene`` (one broadcast per update); the
 jog ghost and the target gizmo are per browser (``client.scene``, see :mod:`server.hmi.jog`).
 All positions in the scene are SI (m) in MCS; viser's up direction is +y, as in MCS.
+
+What the browser draws is kept cheap, because a pendant without a GPU renders it in software
+and its main thread waits for every frame: a held jog button's release waits behind it (see
+"The stop after a jog release" in docs/controller.md). So:
+
+- the static line, with the MCS and PCS frames, is one unlit glTF node with its lighting
+  baked into per-face colours (:func:`unlit_glb`): three draw calls and the cheapest fragment
+  shader, instead of some thirty lit meshes and frames of a thousand triangles each;
+- every robot part hangs below the carriage node, so a belt-axis jog moves one node per state
+  publication (viser only sends the poses that changed);
+- the TCP trail grows in chunks (:data:`TRAIL_CHUNK`): a state publication re-sends only the
+  chunk being drawn, not the whole trail.
 """
 
 from __future__ import annotations
 
+import json
+import struct
 import threading
 import time
 from collections import deque
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -22,14 +37,25 @@ from agebot_core.kinematics import forward_kinematics, tcp_pose
 from agebot_core.params import RobotParams
 from agebot_core.units import joints_from_display, x_from_display
 from server.hmi import meshes
-from server.hmi.robot_model import RobotPose, link_rotation, robot_pose, segment_pose, wxyz
+from server.hmi.robot_model import (
+    RobotPose,
+    along_belt,
+    link_rotation,
+    robot_pose,
+    segment_pose,
+    wxyz,
+)
 
 GRIPPER_LENGTH = 0.12
 """Length of the drawn gripper along the platform z [m] (the recipes' tool is 120 mm)."""
 TRAIL_POINTS = 4000
 """Most TCP positions kept in the trail."""
+TRAIL_CHUNK = 200
+"""TCP positions per trail node: full chunks stay as they are, only the last one is re-sent."""
 TRAIL_MIN_STEP = 0.002
 """A TCP position closer than this to the last one is not added to the trail [m]."""
+LIGHT_DIRECTION = np.array([-0.2, 1.0, -0.2]) / np.linalg.norm([-0.2, 1.0, -0.2])
+"""Where the baked light of the static line comes from (viser's main default light)."""
 
 
 def _mesh(scene: viser.SceneApi, name: str, mesh: trimesh.Trimesh, color: tuple[int, int, int],
@@ -41,51 +67,161 @@ def _mesh(scene: viser.SceneApi, name: str, mesh: trimesh.Trimesh, color: tuple[
         color=color, opacity=opacity, flat_shading=True, side="front", **kwargs)
 
 
+Part = tuple[trimesh.Trimesh, tuple[int, int, int], float | None]
+"""A static mesh in MCS, its sRGB colour and its opacity (None: opaque)."""
+
+
+def baked_shade(normals: np.ndarray) -> np.ndarray:
+    """Brightness (0..1) of faces with unit ``normals`` (n, 3): sky light, more from above,
+    plus the main light from :data:`LIGHT_DIRECTION`; a face up is its full colour."""
+    sky = 0.5 * (1.0 + normals[:, 1])
+    sun = np.clip(normals @ LIGHT_DIRECTION, 0.0, None)
+    return np.clip(0.42 + 0.22 * sky + 0.36 * sun, 0.0, 1.0)
+
+
+def _linear(rgb: tuple[int, int, int]) -> np.ndarray:
+    """sRGB 0..255 -> linear 0..1 (glTF vertex colours are linear)."""
+    c = np.asarray(rgb, dtype=float) / 255.0
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
+def unlit_glb(parts: Sequence[Part]) -> bytes:
+    """One binary glTF of static ``parts``, unlit (``KHR_materials_unlit``: three.js draws it
+    with its basic material) with flat per-face colours from :func:`baked_shade`.
+
+    One primitive per opacity: the opaque parts are one draw call, the translucent ones of an
+    opacity another (blended in one go: their overlaps are not sorted, which a light tint of
+    walls does not show).
+    """
+    groups: dict[float | None, list[Part]] = {}
+    for part in parts:
+        groups.setdefault(part[2], []).append(part)
+    blob = bytearray()
+    views: list[dict[str, Any]] = []
+    accessors: list[dict[str, Any]] = []
+
+    def accessor(values: np.ndarray, bounds: bool) -> int:
+        data = np.ascontiguousarray(values, dtype="<f4").tobytes()
+        views.append({"buffer": 0, "byteOffset": len(blob), "byteLength": len(data),
+                      "target": 34962})  # ARRAY_BUFFER
+        blob.extend(data)
+        acc: dict[str, Any] = {"bufferView": len(views) - 1, "componentType": 5126,  # FLOAT
+                               "count": int(values.shape[0]), "type": "VEC3"}
+        if bounds:
+            acc["min"] = values.min(axis=0).tolist()
+            acc["max"] = values.max(axis=0).tolist()
+        accessors.append(acc)
+        return len(accessors) - 1
+
+    primitives = []
+    materials: list[dict[str, Any]] = []
+    for opacity in sorted(groups, key=lambda o: -1.0 if o is None else o):
+        positions, colours = [], []
+        for mesh, rgb, _ in groups[opacity]:
+            positions.append(np.asarray(mesh.vertices)[np.asarray(mesh.faces)].reshape(-1, 3))
+            shade = baked_shade(np.asarray(mesh.face_normals))
+            colours.append(np.repeat(_linear(rgb)[None, :] * shade[:, None], 3, axis=0))
+        material: dict[str, Any] = {
+            "pbrMetallicRoughness": {"baseColorFactor": [1.0, 1.0, 1.0, opacity or 1.0],
+                                     "metallicFactor": 0.0},
+            "extensions": {"KHR_materials_unlit": {}}}
+        if opacity is not None:
+            material["alphaMode"] = "BLEND"
+        materials.append(material)
+        primitives.append({"attributes": {
+            "POSITION": accessor(np.concatenate(positions), bounds=True),
+            "COLOR_0": accessor(np.concatenate(colours), bounds=False)},
+            "material": len(materials) - 1, "mode": 4})  # TRIANGLES
+    doc = {"asset": {"version": "2.0"}, "extensionsUsed": ["KHR_materials_unlit"],
+           "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0}],
+           "meshes": [{"primitives": primitives}], "materials": materials,
+           "accessors": accessors, "bufferViews": views, "buffers": [{"byteLength": len(blob)}]}
+    head = json.dumps(doc, separators=(",", ":")).encode()
+    head += b" " * (-len(head) % 4)
+    body = bytes(blob) + b"\0" * (-len(blob) % 4)
+    return b"".join((struct.pack("<III", 0x46546C67, 2, 28 + len(head) + len(body)),  # glTF
+                     struct.pack("<II", len(head), 0x4E4F534A), head,  # JSON
+                     struct.pack("<II", len(body), 0x004E4942), body))  # BIN
+
+
+AXIS_COLORS = ((204, 0, 0), (0, 204, 0), (0, 0, 204))
+"""x, y, z axis colours of a drawn frame (viser's)."""
+
+
+def axes_parts(length: float, radius: float, pose: np.ndarray | None = None,
+               origin: tuple[int, int, int] = (236, 236, 0)) -> list[Part]:
+    """A coordinate frame as square bars along its x, y, z and a cube at its origin, posed
+    by ``pose`` (4, 4) (default: identity).
+
+    36 triangles a frame, against about a thousand in viser's frame (a sphere and three
+    cylinders), which a software renderer has to set up one by one.
+    """
+    w = 2.0 * radius
+    parts: list[Part] = [(meshes.box((2.0 * w, 2.0 * w, 2.0 * w), (0.0, 0.0, 0.0)), origin, None)]
+    for k, colour in enumerate(AXIS_COLORS):
+        ex, ey, ez = (length if i == k else w for i in range(3))
+        cx, cy, cz = (length / 2.0 if i == k else 0.0 for i in range(3))
+        parts.append((meshes.box((ex, ey, ez), (cx, cy, cz)), colour, None))
+    if pose is not None:
+        for mesh, _, _ in parts:
+            mesh.apply_transform(pose)
+    return parts
+
+
+def _static(scene: viser.SceneApi, name: str, parts: Sequence[Part], visible: bool = True,
+            pose: np.ndarray | None = None) -> viser.GlbHandle:
+    """A node of ``parts`` (:func:`unlit_glb`), at ``pose`` (4, 4) in its parent."""
+    pose = np.eye(4) if pose is None else pose
+    return scene.add_glb(name, unlit_glb(parts), visible=visible, cast_shadow=False,
+                         receive_shadow=False, position=pose[:3, 3], wxyz=wxyz(pose[:3, :3]))
+
+
 class CellView:
     """Static line geometry, PCS frames and the chambers' live state (spray, time inside)."""
 
     def __init__(self, scene: viser.SceneApi, cell: Cell) -> None:
         self.cell = cell
-        self._spray: dict[str, viser.MeshHandle] = {}
+        self._spray: dict[str, viser.GlbHandle] = {}
         self._labels: dict[str, viser.LabelHandle] = {}
         self._active: str | None = None
         self._entered_t = 0.0
         fl = meshes.floor(cell)
-        _mesh(scene, "/cell/floor", fl, (205, 205, 200))
-        _mesh(scene, "/cell/belt", meshes.belt_rail(cell, float(fl.bounds[1][1])), meshes.DARK)
+        parts: list[Part] = [(fl, (205, 205, 200), None),
+                             (meshes.belt_rail(cell, float(fl.bounds[1][1])), meshes.DARK, None)]
         for name, place in cell.places.items():
-            color = meshes.place_color(place)
-            _mesh(scene, f"/cell/{name}/walls", meshes.place_walls(place), color, opacity=0.45)
+            parts.append((meshes.place_walls(place), meshes.place_color(place), 0.45))
             if place.kind == "station":
-                _mesh(scene, f"/cell/{name}/table", meshes.station_table(place), meshes.STEEL)
+                parts.append((meshes.station_table(place), meshes.STEEL, None))
             noz = meshes.nozzles(place)
             if noz is not None:
-                _mesh(scene, f"/cell/{name}/nozzles", noz, meshes.DARK)
+                parts.append((noz, meshes.DARK, None))
             jets = meshes.spray_jets(place)
             if jets is not None:
-                self._spray[name] = _mesh(scene, f"/cell/{name}/spray", jets, (235, 248, 255),
-                                          opacity=0.55, visible=False)
+                self._spray[name] = _static(scene, f"/cell/{name}/spray",
+                                            [(jets, (235, 248, 255), 0.55)], visible=False)
             top = place.top_centre
             self._labels[name] = scene.add_label(
                 f"/cell/{name}/label", f"{name} ({place.kind})",
                 position=(top[0], cell.free_above_y + 0.15, top[2]), anchor="bottom-center",
                 font_screen_scale=1.1)
         if cell.places:
-            _mesh(scene, "/cell/barrier", meshes.barrier(cell), (120, 160, 190), opacity=0.18)
-            _mesh(scene, "/cell/barrier_seals", meshes.barrier_seals(cell), meshes.DARK)
+            parts += [(meshes.barrier(cell), (120, 160, 190), 0.18),
+                      (meshes.barrier_seals(cell), meshes.DARK, None)]
             zs = [v for pl in cell.places.values() for v in pl.z]
             scene.add_label("/cell/barrier_label", "waterproof barrier, sealed slot",
                             position=(-1.9, cell.barrier_y + 0.02, min(zs)), anchor="bottom-left",
                             font_screen_scale=0.8)
-        scene.add_frame("/frames/mcs", axes_length=0.5, axes_radius=0.012)
-        scene.add_label("/frames/mcs/label", "MCS (x across, y up, z along the belt)",
+        # the MCS and PCS frames are static too: drawn in the same node
+        parts += axes_parts(0.5, 0.012)
+        scene.add_label("/frames/mcs_label", "MCS (x across, y up, z along the belt)",
                         position=(0.05, -0.05, 0.05), font_screen_scale=0.8)
         for fname, frame in cell.frames.items():
             m = frame.matrix
-            scene.add_frame(f"/frames/pcs/{fname}", axes_length=0.18, axes_radius=0.007,
-                            position=m[:3, 3], wxyz=wxyz(m[:3, :3]))
-            scene.add_label(f"/frames/pcs/{fname}/label", f"PCS {fname}",
-                            position=(0.02, 0.02, 0.02), font_screen_scale=0.7)
+            parts += axes_parts(0.18, 0.007, m)
+            scene.add_label(f"/frames/pcs_{fname}_label", f"PCS {fname}",
+                            position=m[:3, 3] + m[:3, :3] @ np.full(3, 0.02),
+                            font_screen_scale=0.7)
+        _static(scene, "/cell/static", parts)
 
     def update_program(self, t: float, chamber: str | None, spray: Any) -> None:
         """Show the spray of the active chamber and the time spent in it.
@@ -112,56 +248,62 @@ class CellView:
 
 
 class RobotView:
-    """The robot's nodes in one scene; :meth:`update` poses them from a :class:`RobotPose`."""
+    """The robot's nodes in one scene; :meth:`update` poses them from a :class:`RobotPose`.
+
+    Every part is a child of the carriage node (which only translates, along the belt), posed
+    relative to it: moving the belt axis alone moves that node alone.
+    """
 
     def __init__(self, scene: viser.SceneApi, p: RobotParams, prefix: str = "/robot",
                  opacity: float | None = None, tint: tuple[int, int, int] | None = None) -> None:
         self.p = p
         self.prefix = prefix
         self._scene = scene
-        def col(c):
-            return (tint or c)
-        self.carriage = _mesh(scene, f"{prefix}/carriage", meshes.carriage(), col(meshes.DARK),
-                              opacity)
-        _mesh(scene, f"{prefix}/carriage/column", meshes.arm_column(p), col(meshes.ROBOT_COLOR),
-              opacity)
+
+        def col(c: tuple[int, int, int]) -> tuple[int, int, int]:
+            return tint or c
+
+        root = f"{prefix}/carriage"
+        self.carriage = _mesh(scene, root, meshes.carriage(), col(meshes.DARK), opacity)
+        _mesh(scene, f"{root}/column", meshes.arm_column(p), col(meshes.ROBOT_COLOR), opacity)
         widths = (0.14, 0.11, 0.08, 0.06)
         lengths = (p.L2, p.L3, p.L4, p.L5)
         self.links = [
-            _mesh(scene, f"{prefix}/link{i + 2}", meshes.planar_link(length, width),
+            _mesh(scene, f"{root}/link{i + 2}", meshes.planar_link(length, width),
                   col(meshes.ROBOT_COLOR), opacity)
             for i, (length, width) in enumerate(zip(lengths, widths, strict=True))]
-        self.pm_base = _mesh(scene, f"{prefix}/pm_base", meshes.pm_base_plate(p),
+        self.pm_base = _mesh(scene, f"{root}/pm_base", meshes.pm_base_plate(p),
                              col(meshes.DARK), opacity)
         lo = min(a.min_position for a in p.axes[4:7])
         hi = max(a.max_position for a in p.axes[4:7])
         base, _ = p.pm_vertices
         self.sliders = []
         for i, (bx, by) in enumerate(base):
-            _mesh(scene, f"{prefix}/pm_base/rail{i + 1}", meshes.actuator_rail((lo, hi)),
+            _mesh(scene, f"{root}/pm_base/rail{i + 1}", meshes.actuator_rail((lo, hi)),
                   col(meshes.STEEL), opacity, position=(bx, by, 0.0))
-            self.sliders.append(_mesh(scene, f"{prefix}/pm_base/slider{i + 1}",
+            self.sliders.append(_mesh(scene, f"{root}/pm_base/slider{i + 1}",
                                       meshes.actuator_slider(), col(meshes.ROBOT_COLOR), opacity,
                                       position=(bx, by, 0.0)))
         self.wrist_links = [
-            _mesh(scene, f"{prefix}/wrist_link{i + 1}", meshes.rod(1.0, 0.008), col(meshes.STEEL),
+            _mesh(scene, f"{root}/wrist_link{i + 1}", meshes.rod(1.0, 0.008), col(meshes.STEEL),
                   opacity) for i in range(3)]
-        self.platform = _mesh(scene, f"{prefix}/platform", meshes.platform_plate(p),
+        self.platform = _mesh(scene, f"{root}/platform", meshes.platform_plate(p),
                               col(meshes.ROBOT_COLOR), opacity)
-        _mesh(scene, f"{prefix}/platform/gripper", meshes.gripper(GRIPPER_LENGTH),
+        _mesh(scene, f"{root}/platform/gripper", meshes.gripper(GRIPPER_LENGTH),
               col(meshes.DARK), opacity)
-        _mesh(scene, f"{prefix}/platform/part", meshes.part(), col((120, 125, 135)), opacity,
+        _mesh(scene, f"{root}/platform/part", meshes.part(), col((120, 125, 135)), opacity,
               position=(0.0, 0.0, GRIPPER_LENGTH - 0.03))
-        self.tcp = scene.add_frame(f"{prefix}/tcp", axes_length=0.12, axes_radius=0.006)
+        self.tcp = _static(scene, f"{root}/tcp", axes_parts(0.12, 0.006))
         self._b_local = np.array(base)
 
     def update(self, pose: RobotPose) -> None:
-        """Move every node to ``pose``."""
-        self.carriage.position = pose.carriage
+        """Move every node to ``pose`` (viser sends only the poses that changed)."""
+        origin = pose.carriage
+        self.carriage.position = origin
         for k, link in enumerate(self.links):
-            link.position = pose.joints[k]
+            link.position = pose.joints[k] - origin
             link.wxyz = wxyz(link_rotation(float(pose.link_angles[k])))
-        self.pm_base.position = pose.pm_base[:3, 3]
+        self.pm_base.position = pose.pm_base[:3, 3] - origin
         self.pm_base.wxyz = wxyz(pose.pm_base[:3, :3])
         # C_i in the base frame: (B_i, l_i); recover l_i from the tips for the slider positions
         local_tips = (pose.actuator_tips - pose.pm_base[:3, 3]) @ pose.pm_base[:3, :3]
@@ -169,12 +311,12 @@ class RobotView:
             slider.position = local_tips[k]
         for k, rod_handle in enumerate(self.wrist_links):
             pos, q, length = segment_pose(pose.actuator_tips[k], pose.platform_vertices[k])
-            rod_handle.position = pos
+            rod_handle.position = pos - origin
             rod_handle.wxyz = q
             rod_handle.scale = (1.0, 1.0, max(length, 1e-6))
-        self.platform.position = pose.platform[:3, 3]
+        self.platform.position = pose.platform[:3, 3] - origin
         self.platform.wxyz = wxyz(pose.platform[:3, :3])
-        self.tcp.position = pose.tcp[:3, 3]
+        self.tcp.position = pose.tcp[:3, 3] - origin
         self.tcp.wxyz = wxyz(pose.tcp[:3, :3])
 
     def set_visible(self, visible: bool) -> None:
@@ -190,14 +332,19 @@ def _polyline(points: np.ndarray) -> np.ndarray:
 
 
 class PathView:
-    """Planned path (before it runs), recipe preview and the TCP trail (while it runs)."""
+    """Planned path (before it runs), recipe preview and the TCP trail (while it runs).
+
+    The trail is a row of line-segment nodes of up to :data:`TRAIL_CHUNK` points each (each
+    starts at the last point of the one before): a flush sends the last, growing chunk only.
+    """
 
     def __init__(self, scene: viser.SceneApi) -> None:
         self._scene = scene
         self._lock = threading.Lock()
         self._handles: dict[str, viser.LineSegmentsHandle] = {}
-        self._trail: deque[np.ndarray] = deque(maxlen=TRAIL_POINTS)
-        self._trail_dirty = False
+        self._trail: deque[_TrailChunk] = deque()
+        """The trail's chunks, oldest first; the last one grows."""
+        self._trail_serial = 0
         self._motion_id: Any = None
 
     def _set(self, key: str, points_m: np.ndarray | None, color: tuple[int, int, int],
@@ -226,20 +373,53 @@ class PathView:
         """Add a TCP position to the trail; a new motion starts a new trail."""
         if motion_id != self._motion_id:
             self._motion_id = motion_id
-            self._trail.clear()
-            self._trail_dirty = True
-        if self._trail and np.linalg.norm(self._trail[-1] - position_m) < TRAIL_MIN_STEP:
+            self._clear_trail()
+        last = self._trail[-1].points[-1] if self._trail else None
+        if last is not None and np.linalg.norm(last - position_m) < TRAIL_MIN_STEP:
             return
-        self._trail.append(np.array(position_m, dtype=float))
-        self._trail_dirty = True
+        if not self._trail or len(self._trail[-1].points) >= TRAIL_CHUNK:
+            self._trail.append(_TrailChunk([] if last is None else [last]))
+        self._trail[-1].points.append(np.array(position_m, dtype=float))
+        while len(self._trail) > 1 and sum(len(c.points) for c in self._trail) > TRAIL_POINTS:
+            old = self._trail.popleft()
+            if old.node is not None:
+                old.node.remove()
+
+    def _clear_trail(self) -> None:
+        for chunk in self._trail:
+            if chunk.node is not None:
+                chunk.node.remove()
+        self._trail.clear()
 
     def flush_trail(self) -> None:
-        """Send the trail if it changed (called at a few Hz: it is the heaviest node)."""
-        if not self._trail_dirty:
-            return
-        self._trail_dirty = False
-        pts = np.array(self._trail) if len(self._trail) >= 2 else None
-        self._set("trail", pts, (235, 60, 40), 3.0)
+        """Send the trail's chunks that grew (called at a few Hz: the last one, or the last
+        two when one has just been filled)."""
+        for chunk in reversed(self._trail):
+            if chunk.sent == len(chunk.points):
+                break
+            chunk.sent = len(chunk.points)
+            if chunk.sent < 2:
+                continue
+            segments = _polyline(np.array(chunk.points))
+            if chunk.node is None:
+                self._trail_serial += 1
+                chunk.node = self._scene.add_line_segments(
+                    f"/paths/trail/{self._trail_serial}", segments, (235, 60, 40),
+                    thickness=3.0, thickness_units="screen")
+            else:
+                chunk.node.points = segments
+
+
+@dataclass
+class _TrailChunk:
+    """Up to :data:`TRAIL_CHUNK` consecutive TCP positions of the trail and their node."""
+
+    points: list[np.ndarray]
+    """TCP positions [m] (the first one is the last of the chunk before)."""
+    node: viser.LineSegmentsHandle | None = None
+    """Its line-segment node, once it has two points and was flushed."""
+    sent: int = 0
+    """How many points the node shows."""
 
 
 class PointsView:
@@ -249,7 +429,7 @@ class PointsView:
         self._scene = scene
         self.p = p
         self.cell = cell
-        self._nodes: dict[str, tuple[viser.FrameHandle, viser.LabelHandle]] = {}
+        self._nodes: dict[str, tuple[viser.GlbHandle, viser.LabelHandle]] = {}
         self._key: tuple[Any, ...] = ()
 
     def pose_of(self, point: Mapping[str, Any]) -> np.ndarray | None:
@@ -289,9 +469,8 @@ class PointsView:
             if pose is None:
                 continue
             safe = "".join(ch if ch.isalnum() or ch in "_-." else "_" for ch in name)
-            fh = self._scene.add_frame(f"/points/{safe}", axes_length=0.08, axes_radius=0.004,
-                                       origin_color=(255, 200, 0), position=pose[:3, 3],
-                                       wxyz=wxyz(pose[:3, :3]))
+            fh = _static(self._scene, f"/points/{safe}",
+                         axes_parts(0.08, 0.004, origin=(255, 200, 0)), pose=pose)
             where = str(pt.get("frame"))
             if where.upper() == "PCS":
                 where = f"PCS {pt.get('pcs')}"
@@ -333,7 +512,9 @@ class SceneView:
         self.paths = PathView(scene)
         self.points = PointsView(scene, p, cell)
         self.updates = 0
-        """Number of robot pose updates sent (the scene update counter)."""
+        """Number of state publications the scene was posed from."""
+        self._pose: RobotPose | None = None
+        self._pose_key: tuple[bytes, bytes | None] | None = None
         self._last_t: Any = None
         self._last_trail_flush = 0.0
         self._last_path: Any = None
@@ -346,12 +527,15 @@ class SceneView:
         self._last_t = t
         try:
             theta, x = state_arrays(state)
-            pose = robot_pose(theta, self.p, x)
+            pose, belt_only = self._robot_pose(theta, x)
         except (KeyError, TypeError, ValueError):
             return False
         program = state.get("program") or {}
         with self.server.atomic():
-            self.robot.update(pose)
+            if belt_only:  # the parts hang below the carriage: they move with it
+                self.robot.carriage.position = pose.carriage
+            else:
+                self.robot.update(pose)
             if "path_mm" in program and program.get("path_mm") != self._last_path:
                 self._last_path = program.get("path_mm")
                 self.paths.set_planned(self._last_path)
@@ -369,6 +553,19 @@ class SceneView:
         self.server.flush()
         self.updates += 1
         return True
+
+
+    def _robot_pose(self, theta: np.ndarray, x: np.ndarray | None) -> tuple[RobotPose, bool]:
+        """The robot's pose at ``theta`` (and measured ``x``), and whether only ``d1`` changed
+        since the last full pose: then (a belt jog) it is that one moved along the belt,
+        without the kinematics."""
+        key = (theta[1:].tobytes(), None if x is None else x[4:].tobytes())
+        if self._pose is not None and key == self._pose_key:
+            dz = float(theta[0]) - float(self._pose.carriage[2])
+            return along_belt(self._pose, dz), True
+        pose = robot_pose(theta, self.p, x)
+        self._pose, self._pose_key = pose, key
+        return pose, False
 
 
 def default_camera(server: viser.ViserServer) -> None:

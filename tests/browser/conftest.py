@@ -32,7 +32,7 @@ CHROMIUM_ARGS = [
 ]
 ARTIFACTS = ROOT / "test-artifacts" / "browser"
 os.environ.setdefault("PLAYWRIGHT_SKIP_BROWSER_DOWNLOAD", "1")
-# A software-rendered chromium on a shared 2-core machine delays its 50 ms hold-to-run timer by
+# A software-rendered chromium on a shared 2-core machine delays its 100 ms hold-to-run timer by
 # up to ~2 s while it renders a moving scene; the HMI would then stop and restart a held jog.
 # Release and tab close stop at once whatever this is (server/hmi/jog.py).
 os.environ.setdefault("AGEBOT_HMI_HOLD_TIMEOUT_S", "2.5")

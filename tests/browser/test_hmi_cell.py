@@ -30,6 +30,7 @@ from forged_client import ForgedClient
 
 from server.hmi.app import HmiApp
 from server.hmi.devcell import DevCell
+from server.hmi.jog import HOLD_HZ
 
 ENGINEER = ("eng", "eng-secret-42")
 RECIPES = HERE / "recipes"
@@ -202,7 +203,7 @@ def test_page_loads_renders_the_cell_and_a_viewer_cannot_jog(url: str, hmi: HmiA
     try:
         uuid = forged.button_uuid("d1 +")
         for _ in range(15):
-            forged.send({"type": "GuiButtonHoldMessage", "uuid": uuid, "frequency": 20.0})
+            forged.send({"type": "GuiButtonHoldMessage", "uuid": uuid, "frequency": HOLD_HZ})
             time.sleep(0.05)
         wait_for(lambda: any("jog refused: the viewer role" in str(m)
                              for m in list(forged.messages)), what="the refusal notice")

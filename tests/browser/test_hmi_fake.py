@@ -13,6 +13,8 @@ import numpy as np
 from conftest import click, wait_for
 from forged_client import ForgedClient
 
+from server.hmi.jog import HOLD_HZ
+
 
 def _colour_pixels(canvas: Any, rgb: tuple[int, int, int], tol: int = 45) -> int:
     """Number of pixels of the canvas within ``tol`` of ``rgb`` (shading changes them)."""
@@ -92,7 +94,7 @@ def test_a_viewer_cannot_jog_even_with_a_forged_message(fake_hmi: Any, open_page
     try:
         uuid = forged.button_uuid("d1 +")
         for _ in range(10):
-            forged.send({"type": "GuiButtonHoldMessage", "uuid": uuid, "frequency": 20.0})
+            forged.send({"type": "GuiButtonHoldMessage", "uuid": uuid, "frequency": HOLD_HZ})
             time.sleep(0.05)
         forged.send({"type": "GuiUpdateMessage", "uuid": uuid, "updates": {"value": True}})
         wait_for(lambda: any("jog refused: the viewer role" in str(m)

@@ -43,7 +43,7 @@ from hypothesis import strategies as st
 from agebot_core.params import AXIS_NAMES
 from server.hmi.app import ClientUi, HmiApp
 from server.hmi.drives import FAULTS
-from server.hmi.jog import FRAMES, STEP_SIZES
+from server.hmi.jog import FRAMES, HOLD_HZ, STEP_SIZES
 from server.hmi.recipes import MAX_UPLOAD_BYTES
 
 EXAMPLES = int(os.environ.get("AGEBOT_FUZZ_EXAMPLES", "6"))
@@ -146,7 +146,7 @@ class Browser:
         """Hold-to-run messages, then the release (a click)."""
         for _ in range(times):
             self.forged.send({"type": "GuiButtonHoldMessage", "uuid": handle._impl.uuid,
-                              "frequency": 20.0})
+                              "frequency": HOLD_HZ})
             time.sleep(0.05)
         self.click(handle)
 
