@@ -129,7 +129,8 @@ class Cell:
         """Build from the cell config mapping (mm, deg; see ``server/bus/cell.yaml``)."""
         if not isinstance(config, Mapping):
             raise ConfigError(f"cell config must be a mapping, got {type(config).__name__}")
-        known = {"units", "belt", "free_above_y", "barrier", "places", "frames"}
+        # ``line``: the simulated line's timing, read by the server (server/controller/line.py)
+        known = {"units", "belt", "free_above_y", "barrier", "places", "frames", "line"}
         for key in config:
             if key not in known:
                 raise ConfigError(f"cell config: unknown key {key!r} (expected one of "

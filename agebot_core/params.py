@@ -1,6 +1,7 @@
 """Design parameters (eq. 2) and axis limits of AGEBOT, in SI units.
 
-The reference values are those of ``ERRATA.md`` and the axis table of DESIGN.md section 2.
+The reference values and axis limits are those of docs/architecture.md ("Reference robot",
+"Axis and TCP limits").
 The core reads no file: :meth:`RobotParams.from_config` takes the mapping that ``server``
 loaded from the robot config file (mm and degrees) and validates it.
 """
@@ -144,7 +145,7 @@ class RobotParams:
         """In-plane vertices of the PM: base ``B_i`` and platform ``D_i`` (platform frame), m.
 
         ``B_i`` sit at 120, 240 and 0 deg on a circle of radius ``a1 / sqrt(3)``; ``D_i`` at the
-        same angles plus ``psi``, radius ``a2 / sqrt(3)`` (eq. 14 as corrected in ERRATA.md).
+        same angles plus ``psi``, radius ``a2 / sqrt(3)`` (eq. 14 with kinematics note 4).
         """
         rb, rp = self.a1 / math.sqrt(3.0), self.a2 / math.sqrt(3.0)
         angles = (math.radians(120.0), math.radians(240.0), 0.0)
@@ -300,4 +301,4 @@ def _number(field_name: str, value: Any) -> float:
 
 
 DEFAULT_PARAMS = RobotParams()
-"""The reference robot of ERRATA.md."""
+"""The reference robot (docs/architecture.md "Reference robot")."""

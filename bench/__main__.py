@@ -1,4 +1,4 @@
-"""Run the benchmarks and print one JSON object per line (DESIGN.md section 7).
+"""Run the benchmarks and print one JSON object per line (docs/benchmarks.md).
 
 Usage: ``python -m bench [AREA ...]`` where AREA is a module of this package
 (e.g. ``kinematics``); all areas when none is given.

@@ -1,4 +1,4 @@
-"""Cell benchmarks through real processes: rt_loop, sim_rtf, api_rtt (DESIGN section 7)."""
+"""Cell benchmarks through real processes: rt_loop, sim_rtf, api_rtt (docs/benchmarks.md)."""
 
 from __future__ import annotations
 

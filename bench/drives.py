@@ -1,4 +1,4 @@
-"""Drive benchmarks (DESIGN.md section 7).
+"""Drive benchmarks (docs/benchmarks.md).
 
 - ``drive_rtf``: real-time factor of the drive model alone, seven axes at 16 kHz, on a
   synchronized jerk-limited PTP back and forth at the axis limits, fed in 8-sample frames.
@@ -10,7 +10,7 @@
 - ``drive_vt_frame``: virtual time through Zenoh: seven drive processes in lockstep, one
   8-sample frame to each and wait for the seven actuals; µs per frame (p50, p99) and the
   real-time factor that bounds ``sim_rtf``. ``drive_vt_frame32`` / ``64``: the same with 32
-  and 64 samples per frame (virtual time allows up to 64), which spread the round trip.
+  and 64 samples per frame (virtual time allows up to 240), which spread the round trip.
 - ``drive_rt_cpu``: real time: CPU load of one drive process while seven of them play a
   2 kHz stream (4 timestamped samples every 2 ms, 8 samples ahead), with the underruns.
 """
@@ -44,7 +44,7 @@ from server.drives.inproc import InProcessDrives
 from server.drives.model import AxisModel
 from server.drives.params import AXIS_NAMES, SAMPLE_PERIOD, default_drive_params
 
-_LIMITS = {  # v, a, j per axis (DESIGN.md section 2)
+_LIMITS = {  # v, a, j per axis (docs/architecture.md "Axis and TCP limits")
     "d1": (1.5, 3.0, 30.0), "th": (2.0, 6.0, 60.0), "l": (0.5, 5.0, 100.0),
 }
 

@@ -1,4 +1,4 @@
-"""HMI benchmark ``hmi_rate`` (DESIGN.md section 7).
+"""HMI benchmark ``hmi_rate`` (docs/benchmarks.md).
 
 A real cell (``agebot serve --headless``: controller, seven drive processes, API, store) and
 the HMI process (``agebot hmi``) run as subprocesses, as ``agebot serve`` runs them, and

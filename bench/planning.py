@@ -351,7 +351,7 @@ def _reachable(x: np.ndarray) -> bool:
 
 
 def run() -> list[dict]:
-    """All planning benchmarks (DESIGN.md section 7)."""
+    """All planning benchmarks (docs/benchmarks.md)."""
     rows = [_ptp_bench()]
     refs = reference_programs()
     per = _durations(refs)

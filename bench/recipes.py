@@ -1,4 +1,4 @@
-"""Real-time factor of the degreasing example in virtual time (DESIGN.md section 7).
+"""Real-time factor of the degreasing example in virtual time (docs/benchmarks.md).
 
 ``recipe_rtf_zenoh``: controller process plus seven drive processes over Zenoh (target >= 10);
 ``recipe_rtf_inproc``: the same with the seven drive models in one process (target >= 50).

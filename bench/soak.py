@@ -1,4 +1,4 @@
-"""Soak: a real-time cell runs a recipe over and over for 10 minutes (DESIGN section 7).
+"""Soak: a real-time cell runs a recipe over and over for 10 minutes (docs/benchmarks.md).
 
 Figures: recipe runs completed (the value), the drives' missed setpoint samples (in all and
 while the robot moves: at rest a missed sample loses nothing), the largest

@@ -366,6 +366,11 @@ class Agebot:
         """Run history, newest first."""
         return list(self.call("recipes/runs")["runs"])
 
+    def run_trace(self, run_id: int, points: int = 1000) -> dict[str, Any]:
+        """A past run's stored 2 kHz trace, every k-th row (at most ``points``): ``run`` (its
+        record), ``columns``, ``rows``, ``samples`` (rows in the file), ``every`` (k)."""
+        return self.call("recipes/trace", run=run_id, points=points)
+
     def preview_recipe(self, name: str) -> dict[str, Any]:
         """The planned TCP path of a stored recipe, ``path_mm``."""
         return self.call("recipes/preview", name=name)
@@ -421,6 +426,16 @@ class Agebot:
         """``{"user", "role", "local_pendant"}``: the role this client's calls have."""
         return self.call("auth/whoami")
 
+    def alarm_history(self, limit: int | None = None, since: float | None = None
+                      ) -> list[dict[str, Any]]:
+        """Alarms raised, acknowledged and cleared, newest first (``since``: Unix time [s])."""
+        return list(self.call("alarms/history", **_history_query(limit, since))["alarms"])
+
+    def audit_log(self, limit: int | None = None, since: float | None = None
+                  ) -> list[dict[str, Any]]:
+        """The cell's audit log, newest first (the engineer role; ``since``: Unix time [s])."""
+        return list(self.call("audit/list", **_history_query(limit, since))["entries"])
+
     def drives_restart(self, axis: str) -> dict[str, Any]:
         """Restart a dead drive process (only while the robot stands)."""
         return self.call("drives/restart", axis=axis)
@@ -429,9 +444,27 @@ class Agebot:
         """Commissioning: inject ``overcurrent``, ``encoder_freeze`` or ``following_error``."""
         return self.call("drives/inject_fault", axis=axis, fault=fault)
 
+    def io_list(self) -> list[dict[str, Any]]:
+        """The simulated line's signals: ``name``, ``direction``, ``state``, ``forced``,
+        ``source``."""
+        return list(self.call("io/list")["signals"])
+
+    def io_force(self, signal: str, state: bool) -> dict[str, Any]:
+        """Commissioning: force ``signal`` to ``state`` until released (engineer, lease)."""
+        return self.call("io/force", signal=signal, state=state)
+
+    def io_release(self, signal: str) -> dict[str, Any]:
+        """End the forcing of ``signal`` (engineer, lease)."""
+        return self.call("io/release", signal=signal)
+
     def trace_csv(self) -> str:
         """The last run's 2 kHz trace as CSV text."""
         return str(self.call("trace/last")["csv"])
+
+
+def _history_query(limit: int | None, since: float | None) -> dict[str, Any]:
+    """The ``limit`` and ``since`` fields that are given."""
+    return {k: v for k, v in (("limit", limit), ("since", since)) if v is not None}
 
 
 def _target(target: Sequence[float] | str) -> list[float] | str:

@@ -1,4 +1,4 @@
-"""Zenoh key expressions: the public contract of DESIGN.md section 4, and their validation."""
+"""Zenoh key expressions: the public contract of docs/api.md, and their validation."""
 
 from __future__ import annotations
 

@@ -96,7 +96,7 @@ def test_zenoh_threads_run_real_time_and_the_rest_of_the_process_does_not() -> N
     lines = [line.split() for line in out.splitlines()]
     zenoh_threads = {w[1]: int(w[2]) for w in lines if w[0] == "thread" and w[1] != "python"}
     assert zenoh_threads, out
-    # SCHED_RESET_ON_FORK (used until session 10) left every Zenoh thread in SCHED_OTHER
+    # with SCHED_RESET_ON_FORK every Zenoh thread would be left in SCHED_OTHER
     assert all(p == 2 for p in zenoh_threads.values()), zenoh_threads  # SCHED_RR
     values = {w[0]: [int(v) for v in w[1:]] for w in lines if w[0] != "thread"}
     assert values["main"] == [0, -20], out  # back in CFS at nice -20

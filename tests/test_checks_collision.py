@@ -93,7 +93,7 @@ def wrist_depth_at_first_contact(x: float) -> tuple[float, str, str]:
 
 
 def test_wrist_reaches_about_200_mm_below_the_top_before_the_links_hit_the_near_wall() -> None:
-    # DESIGN.md section 2: reference parameters, elbow +1, over the chamber's centre
+    # docs/architecture.md "Default cell": reference parameters, elbow +1, over the chamber's centre
     depth, body, box = wrist_depth_at_first_contact(-1.3)
     assert 0.17 <= depth <= 0.23
     assert body == "link L3 (O2-O3)" and box == "washing near wall"

@@ -10,7 +10,7 @@ from ruckig import InputParameter, OutputParameter, Result, Ruckig
 from server.drives.params import SAMPLE_PERIOD
 
 LIMITS = {"d1": (1.5, 3.0, 30.0), "th": (2.0, 6.0, 60.0), "l": (0.5, 5.0, 100.0)}
-"""Axis limits of DESIGN.md section 2: v, a, j [SI]."""
+"""Axis limits of docs/architecture.md "Axis and TCP limits": v, a, j [SI]."""
 
 
 def limits(axis: str) -> tuple[float, float, float]:

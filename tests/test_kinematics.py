@@ -112,7 +112,7 @@ def test_sm_jacobian_matches_central_differences() -> None:
         np.testing.assert_allclose(sm_jacobian(th), numeric, atol=1e-8)
 
 
-def test_home_lengths_match_errata() -> None:
+def test_home_lengths_match_the_reference_robot() -> None:  # kinematics note 10
     np.testing.assert_allclose(pm_inverse([0.0, 0.0, 0.0]), [0.063639] * 3, atol=5e-7)
 
 
@@ -124,7 +124,7 @@ def test_general_psi_keeps_round_trip() -> None:
 
 
 def test_sm_forward_matches_homogeneous_transform_product() -> None:
-    """Eq. (5) equals the product of eq. (4) (ERRATA 1 and 8)."""
+    """Eq. (5) equals the product of eq. (4) (docs/kinematics.md, notes 1 and 8)."""
     th = np.array([1.2, 0.3, 0.9, -0.4])
     x_s, t = sm_forward(th)
 

@@ -12,7 +12,7 @@ from agebot_core.params import DEFAULT_PARAMS
 from server.bus.config import load_cell_config, load_robot_config, read_yaml
 
 
-def test_default_robot_file_matches_errata_defaults() -> None:
+def test_default_robot_file_matches_the_core_defaults() -> None:
     p, raw = load_robot_config()
     for name in ("L1", "L2", "L3", "L4", "L5", "a1", "a2", "l", "v", "psi"):
         assert getattr(p, name) == pytest.approx(getattr(DEFAULT_PARAMS, name), abs=1e-12)

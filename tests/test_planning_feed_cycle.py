@@ -87,7 +87,7 @@ def test_stop_distance_is_the_brakes_travel() -> None:
 
 def test_the_brake_envelope_releases_the_gil_while_it_runs() -> None:
     # a controller plans moves in a thread beside its 2 kHz loop: the envelope of a long
-    # block takes hundreds of ms (429 ms of GIL for 100k nodes when it held it, session 21)
+    # block takes hundreds of ms (429 ms of GIL for 100k nodes if it held it)
     def options(fn: object) -> dict[str, object]:
         return dict(cast(Any, fn).targetoptions)  # numba's dispatcher
 

@@ -115,7 +115,7 @@ def test_the_brake_envelope_keeps_under_the_exact_brake_with_constant_limits() -
 def test_low_limits_at_a_corner_hold_only_the_part_of_a_brake_in_it() -> None:
     # a corner whose own limits are low (the axes' y''' v^3 takes most of the jerk there):
     # a brake towards it keeps the high limits until it gets there, so 200 mm before it B is
-    # well above a brake with the corner's limits all the way (the envelope before session 21)
+    # well above a brake with the corner's limits all the way (a constant-limit envelope)
     ds, (u, c) = 1e-3, _dip()
     acc, jerk = np.full(u.size, 2.0), np.full(u.size, 20.0)
     acc[c - 30:c + 5], jerk[c - 30:c + 5] = 0.6, 4.0

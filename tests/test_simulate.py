@@ -13,7 +13,7 @@ from agebot_core.kinematics import forward_kinematics
 from agebot_core.params import DEFAULT_PARAMS
 from agebot_core.units import joints_to_display, x_to_display
 from server.cli import simulate
-from server.controller.trace import TraceRecorder, csv_from_raw
+from server.controller.trace import TraceRecorder, csv_from_raw, raw_columns
 from server.recipes import RECIPES_DIR
 
 SMALL = """\
@@ -129,15 +129,17 @@ def test_trace_x_commanded_is_the_forward_kinematics_of_every_row(tmp_path: Path
             rec.measured(cmd, forward_kinematics(cmd), np.zeros(7), np.zeros(7), np.full(7, 5))
     header, table = trace_array(rec.to_csv())
     expected = x_to_display(forward_kinematics(np.array(rows)))
-    cols = [i for i, name in enumerate(header) if "_cmd_" in name][7:]
+    cols = [i for i, name in enumerate(header) if "_cmd_" in name][7:14]
     assert header[cols[0]] == "x_cmd_mm" and len(cols) == 7
     np.testing.assert_allclose(table[:, cols], expected, atol=1e-9)
     np.testing.assert_allclose(rec.as_array()[:, cols], expected, atol=1e-9)
     np.testing.assert_allclose(table[:, 1:8], joints_to_display(np.array(rows)), rtol=1e-15)
-    assert len(rec) == 8200 and (table[:, -7:] == 5).all()
+    states = [header.index(f"{a}_state") for a in ("d1", "th1", "th2", "th3", "l1", "l2",
+                                                      "l3")]
+    assert len(rec) == 8200 and (table[:, states] == 5).all()
     # a recipe run's trace: rows dumped by the controller, the CSV made from them elsewhere
     raw = rec.dump_raw(tmp_path / "run.raw")
-    assert raw.stat().st_size == 8200 * table.shape[1] * 8
+    assert raw.stat().st_size == 8200 * len(raw_columns()) * 8
     summary = rec.summary()
     csv, from_raw = csv_from_raw(raw, tmp_path / "run.csv", DEFAULT_PARAMS)
     assert csv.read_text(encoding="utf-8") == rec.to_csv() and not raw.exists()

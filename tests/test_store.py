@@ -20,6 +20,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from server.store import (
+    CELL_ACK,
     DB_FILENAME,
     MIGRATIONS,
     NAME_PATTERN,
@@ -56,7 +57,8 @@ def store(tmp_path: Path, clock: Clock) -> Iterator[Store]:
 
 def snapshot(s: Store) -> dict[str, Any]:
     """Everything the store holds, to show that a refused write changed nothing."""
-    tables = ["points", "frames", "recipes", "recipe_versions", "runs", "audit", "users"]
+    tables = ["points", "frames", "recipes", "recipe_versions", "runs", "audit", "users",
+              "alarms"]
     return {t: s._query(f"SELECT * FROM {t} ORDER BY rowid") for t in tables}
 
 
@@ -372,6 +374,66 @@ def test_audit_log(store: Store, clock: Clock) -> None:
     assert snapshot(store) == before
 
 
+# -- alarm history --------------------------------------------------------------------------
+
+
+def test_alarms_are_recorded_acknowledged_and_cleared(store: Store, clock: Clock) -> None:
+    clock.t = 100.0
+    first = store.record_alarm("drive_fault_overcurrent", "drive d1: overcurrent", "d1")
+    second = store.record_alarm("estop", "E-stop pressed by anna", raised_unix_s=101.5)
+    assert [a.id for a in store.alarm_history()] == [second, first]  # newest first
+    active = store.alarm_history()[1]
+    assert active.as_dict() == {
+        "id": first, "code": "drive_fault_overcurrent", "text": "drive d1: overcurrent",
+        "axis": "d1", "raised_unix_s": 100.0, "acknowledged_unix_s": None,
+        "acknowledged_by": None, "cleared_unix_s": None}
+    clock.t = 110.0
+    assert store.acknowledge_alarms("anna") == 2
+    for a in store.alarm_history():
+        assert (a.acknowledged_by, a.acknowledged_unix_s, a.cleared_unix_s) == ("anna", 110.0,
+                                                                               110.0)
+    # a reset acknowledges only the alarms still active
+    third = store.record_alarm("lease_expired", "control lease of 'x' expired", None)
+    assert store.acknowledge_alarms(CELL_ACK, at_unix_s=120.0) == 1
+    assert store.acknowledge_alarms("bob") == 0
+    history = store.alarm_history()
+    assert history[0].id == third and history[0].acknowledged_by == "cell"
+    assert history[0].cleared_unix_s == 120.0 and history[0].axis is None
+    assert history[1].acknowledged_by == "anna"
+
+
+def test_alarm_history_limit_and_since(store: Store, clock: Clock) -> None:
+    for i in range(5):
+        store.record_alarm(f"code_{i}", f"alarm {i}", raised_unix_s=200.0 + i)
+    assert [a.code for a in store.alarm_history(2)] == ["code_4", "code_3"]
+    assert [a.code for a in store.alarm_history(since=203.0)] == ["code_4", "code_3"]
+    assert [a.code for a in store.alarm_history(1, since=201.0)] == ["code_4"]
+    assert store.alarm_history(since=1e12) == []
+    for bad in (0, 100_001, 2.5, True, "3"):
+        with pytest.raises(StoreError, match=r"limit = .* must be an integer in 1\.\.100000"):
+            store.alarm_history(bad)  # type: ignore[arg-type]
+    with pytest.raises(StoreError, match="since = nan must be finite"):
+        store.alarm_history(since=math.nan)
+
+
+@pytest.mark.parametrize(("args", "kwargs", "message"), [
+    (("Drive Fault", "x"), {}, r"code = 'Drive Fault' must match"),
+    (("", "x"), {}, r"code = '' must match"),
+    (("ok", 5), {}, r"text = 5 must be a string of at most 2000 characters"),
+    (("ok", "x" * 2001), {}, r"text = 'x+ must be a string of at most 2000"),
+    (("ok", "x", "d9"), {}, r"axis = 'd9' must be None or one of d1, th1"),
+    (("ok", "x"), {"raised_unix_s": math.inf}, r"raised_unix_s = inf must be finite"),
+])
+def test_bad_alarm_raises_and_writes_nothing(store: Store, args: tuple[Any, ...],
+                                             kwargs: dict[str, Any], message: str) -> None:
+    before = snapshot(store)
+    with pytest.raises(StoreError, match=message):
+        store.record_alarm(*args, **kwargs)
+    with pytest.raises(StoreError, match=r"by = '' must be a string of 1\.\.128 characters"):
+        store.acknowledge_alarms("")
+    assert snapshot(store) == before
+
+
 # -- users ----------------------------------------------------------------------------------
 
 
@@ -460,7 +522,7 @@ def make_v1(path: Path) -> None:
 def test_v1_database_migrates_forward(tmp_path: Path) -> None:
     make_v1(tmp_path / DB_FILENAME)
     with Store(tmp_path) as s:
-        assert s.schema_version == SCHEMA_VERSION == 3
+        assert s.schema_version == SCHEMA_VERSION == 4
         p = s.get_point("old")
         assert p is not None and p.values == tuple(ACS) and p.who == "v1"
         assert s.get_recipe("deg") is not None
@@ -473,7 +535,7 @@ def test_v1_database_migrates_forward(tmp_path: Path) -> None:
         assert s.verify_user("eng", "pw") == "engineer"
         assert s.integrity_check() == "ok"
     with Store(tmp_path) as s:  # re-opening a current file applies nothing
-        assert s.schema_version == 3 and s.verify_user("eng", "pw") == "engineer"
+        assert s.schema_version == 4 and s.verify_user("eng", "pw") == "engineer"
 
 
 def test_v2_users_keep_their_roles_and_gain_the_admin_role(tmp_path: Path) -> None:
@@ -497,6 +559,28 @@ def test_v2_users_keep_their_roles_and_gain_the_admin_role(tmp_path: Path) -> No
         assert s.upload_recipe("ex", "a: 2", example=True).example
         assert s.get_recipe("ex").example  # type: ignore[union-attr]
         assert s.integrity_check() == "ok"
+
+
+def test_v3_database_keeps_its_data_and_gains_the_alarm_history(tmp_path: Path) -> None:
+    conn = sqlite3.connect(tmp_path / DB_FILENAME, isolation_level=None)
+    assert migrate(conn, MIGRATIONS[:3]) == 3
+    conn.execute("INSERT INTO users VALUES ('root', 'admin', ?, 1.0, 2.0, 'v3')",
+                 (hash_password("pw"),))
+    conn.execute("INSERT INTO audit (time_unix_s, who, action) VALUES (4.0, 'root', 'reset')")
+    conn.execute("INSERT INTO runs (recipe_name, recipe_sha256, started_unix_s, outcome) "
+                 "VALUES ('deg', ?, 3.0, 'completed')", ("0" * 64,))
+    conn.close()
+    with Store(tmp_path) as s:
+        assert s.schema_version == SCHEMA_VERSION == 4
+        assert s.verify_user("root", "pw") == "admin"
+        assert [(e.who, e.action) for e in s.audit_log()] == [("root", "reset")]
+        assert s.list_runs()[0].outcome == "completed"
+        assert s.alarm_history() == []
+        s.record_alarm("estop", "E-stop pressed by root", raised_unix_s=5.0)
+        assert s.acknowledge_alarms("root", at_unix_s=6.0) == 1
+        assert s.integrity_check() == "ok"
+    with Store(tmp_path) as s:  # the history survives a reopen
+        assert [(a.code, a.acknowledged_by) for a in s.alarm_history()] == [("estop", "root")]
 
 
 def test_failed_migration_rolls_back(tmp_path: Path) -> None:
@@ -524,7 +608,7 @@ def test_newer_schema_is_refused(tmp_path: Path) -> None:
     conn.execute("PRAGMA user_version = 99")
     conn.close()
     with pytest.raises(StoreError, match="database schema version 99 is newer than this "
-                                         "program's 3"):
+                                         "program's 4"):
         Store(tmp_path)
 
 

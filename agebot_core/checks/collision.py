@@ -20,7 +20,7 @@ a coarse pass over chunks of samples skips the pairs that are far apart.
 
 With the reference parameters, elbow +1, ``phi = 90 deg`` and the wrist over a chamber's
 centre, the default radii let the wrist centre go about 0.2 m below the chamber's top before
-the link ``O2-O3`` touches the near wall at x = -0.7 m (DESIGN.md section 2).
+the link ``O2-O3`` touches the near wall at x = -0.7 m (docs/architecture.md "Default cell").
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
-"""Parallel spherical wrist (PM): eq. (12)-(19) with the ERRATA.md corrections.
+"""Parallel spherical wrist (PM): eq. (12)-(19) with docs/kinematics.md notes 4-7.
 
 ``x_p = [alpha, beta, gamma]`` [rad] are the XYZ Euler angles of the platform in the PM base
 frame, ``R = Rx(alpha) Ry(beta) Rz(gamma)``. ``lengths = [l1, l2, l3]`` [m] are the actuator
-extensions ``|B_i C_i|``. The assembled branch of eq. (16) is ``l_i = bd_iz - sqrt(...)``.
+extensions ``|B_i C_i|``. The assembled branch of eq. (16) is ``l_i = bd_iz - sqrt(...)`` (note 5).
 """
 
 from __future__ import annotations

@@ -30,7 +30,7 @@ def sm_forward_xp(d1: Any, t1: Any, t2: Any, t3: Any, p: RobotParams, xp: Any) -
 def sm_inverse_xp(x: Any, y: Any, z: Any, phi: Any, p: RobotParams, elbow: int,
                   xp: Any) -> Any:
 
-    """Eq. (6)-(11) with the eq. (8) fix, on components.
+    """Eq. (6)-(11) with the eq. (8) fix (kinematics note 2), on components.
 
     Returns ``(d1, th1, th2, th3, cos_th2)``; the pose is reachable iff ``|cos_th2| <= 1``.
     ``th3`` is wrapped to (-pi, pi].

@@ -72,9 +72,9 @@ STALL_RATIO = 1e-3
 SAFE_JERK_HALVINGS = 1
 """Halvings of the jerk window in :func:`_largest_safe` (run when the velocity step is not
 safe: a fifth of the cycles on the reference paths). Measured on the reference paths of
-``bench/planning.py`` with 0, 1, 2 and 6 halvings (session 11, in Python): the total duration
-stayed within 0.05 s of 17.3 s; the cycle p99 rose with each; the mean change of the path jerk
-from one cycle to the next was 8.6, 7.2, 6.8 and 5.5 % of its peak. Finer halving makes the
+``bench/planning.py`` with 0, 1, 2 and 6 halvings (in Python): the total duration stays
+within 0.05 s of 17.3 s; the cycle p99 rises with each; the mean change of the path jerk
+from one cycle to the next is 8.6, 7.2, 6.8 and 5.5 % of its peak. Finer halving makes the
 jerk smoother but no faster, so one halving is kept."""
 BLOCK_BITS = 4
 """log2 of :class:`~agebot_core.planning.feedrate.RangeMin`'s block length."""

@@ -15,6 +15,9 @@ never raises: problems show in :attr:`Interpolator.status`.
   limited: along the path for CP, by a ruckig re-plan (override) or a synchronized ruckig
   brake (pause, stop) for PTP. E-stop brakes every axis as fast as its limits allow (stop
   category 1: the caller then disables the drives).
+- A ``wait`` marker (``IoEvent("wait", ...)``) is an exact stop: fired when reached, it holds
+  the motion with standstill setpoints while :attr:`Interpolator.hold_at_waits` is set, until
+  the caller's :meth:`Interpolator.release_wait` (the interpolator reads no input itself).
 """
 
 from __future__ import annotations
@@ -222,7 +225,21 @@ class _EventBlock:
     event: IoEvent
 
 
-_Block = _PtpBlock | _CpBlock | _DwellBlock | _EventBlock
+@dataclass(eq=False)
+class _WaitBlock:
+    """A ``wait`` marker: fired when reached, then (with :attr:`Interpolator.hold_at_waits`)
+    the robot stands until :meth:`Interpolator.release_wait`."""
+
+    segment: int
+    event: IoEvent
+    fired: bool = False
+    released: bool = False
+
+
+WAIT_EVENT = "wait"
+"""Name of the :class:`IoEvent` that holds the motion (:class:`_WaitBlock`)."""
+
+_Block = _PtpBlock | _CpBlock | _DwellBlock | _EventBlock | _WaitBlock
 
 
 def _to_mcs(values: tuple[float, ...], frame: str, pcs: Frame | None) -> np.ndarray:
@@ -347,7 +364,8 @@ class _Compiler:
     def compile(self, segments: Sequence[Segment], offset: int = 0) -> list[_Block]:
         items = list(enumerate(segments, start=offset))
         self.names = {i: f"segment {i} ({type(seg).__name__.upper()})" for i, seg in items}
-        # IO markers between two blended CP segments stay inside the block, at the blend
+        # IO markers between two blended CP segments stay inside the block, at the blend; a
+        # wait is an exact stop (the robot stands while it waits)
         attached: dict[int, list[tuple[int, IoEvent]]] = {}
         kept: list[tuple[int, Segment]] = []
         k = 0
@@ -357,7 +375,8 @@ class _Compiler:
             k += 1
             if isinstance(seg, Lin | Circ | Nurbs) and seg.blend > 0.0:
                 e = k
-                while e < len(items) and isinstance(items[e][1], IoEvent):
+                while (e < len(items) and isinstance(items[e][1], IoEvent)
+                       and items[e][1].name != WAIT_EVENT):  # type: ignore[union-attr]
                     e += 1
                 if e > k and e < len(items) and isinstance(items[e][1], Lin | Circ | Nurbs):
                     attached[idx] = [(i, ev) for i, ev in items[k:e]]  # type: ignore[misc]
@@ -375,7 +394,8 @@ class _Compiler:
                 k += 1
             else:
                 assert isinstance(seg, IoEvent)
-                self.blocks.append(_EventBlock(idx, seg))
+                self.blocks.append(_WaitBlock(idx, seg) if seg.name == WAIT_EVENT
+                                   else _EventBlock(idx, seg))
                 k += 1
         return self.blocks
 
@@ -538,6 +558,10 @@ class Interpolator:
         self._end_q = self.q.copy()
         self._count = 0
         self._jog_target: np.ndarray | None = None
+        self.hold_at_waits = False
+        """True: a ``wait`` marker holds the motion (standstill setpoints) until
+        :meth:`release_wait`; False (offline sampling, the pre-flight check): it passes like
+        any marker, in no time."""
 
     # -- programs --------------------------------------------------------------------------------
 
@@ -684,6 +708,20 @@ class Interpolator:
         self._jog_target = v
         self.status = InterpStatus.JOGGING
 
+    @property
+    def waiting(self) -> IoEvent | None:
+        """The ``wait`` marker the motion stands at (None when not held at one)."""
+        blk = self._active
+        if isinstance(blk, _WaitBlock) and self.hold_at_waits and not blk.released:
+            return blk.event
+        return None
+
+    def release_wait(self) -> None:
+        """The awaited condition holds: the motion goes on from the wait (after a pause,
+        once resumed)."""
+        if isinstance(self._active, _WaitBlock):
+            self._active.released = True
+
     def pop_events(self) -> list[FiredEvent]:
         """The IO events passed since the last call."""
         out, self._events = self._events, []
@@ -829,6 +867,14 @@ class Interpolator:
                 self._events.append(FiredEvent(blk.segment, blk.event, self.time))
                 self._active = None
                 continue
+            if isinstance(blk, _WaitBlock):
+                if not blk.fired:
+                    blk.fired = True
+                    self._events.append(FiredEvent(blk.segment, blk.event, self.time))
+                if not self.hold_at_waits or (blk.released and not self._held_still()):
+                    self._active = None
+                    continue
+                return self._step_wait(blk)
             if isinstance(blk, _DwellBlock):
                 return self._step_dwell(blk)
             if isinstance(blk, _PtpBlock):
@@ -874,6 +920,8 @@ class Interpolator:
             if blk.gen is None:
                 blk.gen = FeedrateGenerator(blk.table, self.dt)
             return True
+        if isinstance(blk, _WaitBlock):
+            blk.fired = blk.released = False
         return True
 
     # PTP ---------------------------------------------------------------------------------------
@@ -1145,6 +1193,19 @@ class Interpolator:
         self.status = InterpStatus.MOVING
         if blk.t >= blk.duration - 1e-12:
             self._block_done()
+        return self._setpoint(blk.segment)
+
+    def _held_still(self) -> bool:
+        """A pause, a stop or override 0 holds the motion where it is."""
+        return self._paused or self._stopping or self.override <= 0.0
+
+    def _step_wait(self, blk: _WaitBlock) -> Setpoint:
+        """A cycle standing at a wait: standstill setpoints (the drives keep receiving
+        them); a stop ends the program here, a pause shows as PAUSED."""
+        self._hold()
+        if self._stopping:
+            return self._held(blk.segment)
+        self.status = InterpStatus.PAUSED if self._held_still() else InterpStatus.MOVING
         return self._setpoint(blk.segment)
 
     def _step_jog(self) -> Setpoint:

@@ -88,7 +88,7 @@ MAX_LENGTH_MM = 100_000.0
 MAX_ANGLE_DEG = 360.0
 """Largest |angle| of a target [deg]."""
 MAX_TCP_SPEED_MM_S = 1000.0
-"""CP speed limit (the TCP limit of DESIGN.md section 2) [mm/s]."""
+"""CP speed limit (the TCP limit of docs/architecture.md "Axis and TCP limits") [mm/s]."""
 MAX_BLEND_MM = 500.0
 """Largest blend zone [mm]."""
 MAX_DURATION_S = 3600.0

@@ -31,6 +31,7 @@ from agebot_core.params import RobotParams
 from agebot_core.planning import MotionProgram, compile_program
 from agebot_core.recipe import RecipeError
 from agebot_core.recipe.compiler import CompiledRecipe, compile_recipe
+from server.api.service import EncodedJson
 from server.api.validate import ApiError, flag, number, text
 from server.bus.realtime import background_worker, release_free_memory
 from server.controller.trace import (
@@ -39,6 +40,8 @@ from server.controller.trace import (
     TraceRecorder,
     csv_from_raw,
     prune_run_traces,
+    read_trace_json,
+    segment_speeds,
 )
 from server.recipes.loader import LoadedRecipe, load_recipe_located
 from server.roles import Role
@@ -46,6 +49,8 @@ from server.store import Store
 
 Handler = Callable[[dict[str, Any]], dict[str, Any]]
 MAX_RUN_WAIT_S = 3 * 3600.0
+MAX_TRACE_POINTS = 5000
+"""Most rows of a run's trace that ``recipes/trace`` sends."""
 CHECK_TIMEOUT_S = 300.0
 EXAMPLES_WHO = "examples"
 """Who the store names for the example recipes that the cell puts there."""
@@ -150,6 +155,7 @@ class RecipeService:
         return {
             "list": (self.v_list, False, "viewer"), "runs": (self.v_runs, False, "viewer"),
             "preview": (self.v_preview, False, "viewer"), "get": (self.v_get, False, "viewer"),
+            "trace": (self.v_trace, False, "viewer"),
             "check": (self.v_check, False, "operator"),
             "upload": (self.v_upload, False, "engineer"),
             "run": (self.v_run, True, "operator"), "pause": (self.v_pause, True, "operator"),
@@ -233,7 +239,42 @@ class RecipeService:
 
     def v_runs(self, payload: dict[str, Any]) -> dict[str, Any]:
         limit = int(number(payload, "limit", default=50, low=1, high=1000))
-        return {"runs": [r.as_dict() for r in self.store.list_runs(limit)]}
+        versions: dict[str, dict[str, int]] = {}
+        runs = []
+        for run in self.store.list_runs(limit):
+            if run.recipe_name not in versions:
+                versions[run.recipe_name] = {v.sha256: v.version for v in
+                                             self.store.recipe_versions(run.recipe_name)}
+            runs.append({**run.as_dict(),
+                         "version": versions[run.recipe_name].get(run.recipe_sha256)})
+        return {"runs": runs}
+
+    def v_trace(self, payload: dict[str, Any]) -> dict[str, Any]:
+        """A past run's stored 2 kHz trace, every k-th row (at most ``points`` rows), read in
+        the worker process (a run's file is up to ~120 MB of CSV)."""
+        raw_id = payload.get("run")
+        run_id = int(number(payload, "run", low=1, high=2**62))
+        if run_id != raw_id:
+            raise ApiError(f"run = {raw_id!r} must be a whole run id (recipes/runs)")
+        points = int(number(payload, "points", default=1000, low=2, high=MAX_TRACE_POINTS))
+        run = self.store.get_run(run_id)
+        if run is None:
+            raise ApiError(f"run = {run_id} is not a recorded run (recipes/runs lists them)")
+        if not run.trace_path:
+            why = ("it is still running" if run.outcome == "running" else
+                   "its trace file was pruned or never written (--trace-keep-runs, "
+                   "--trace-budget-mb)")
+            raise ApiError(f"run = {run_id} has no stored trace: {why}")
+        try:
+            found = self._pool.submit(read_trace_json, run.trace_path, points).result(
+                timeout=CHECK_TIMEOUT_S)
+        except FileNotFoundError as exc:
+            raise ApiError(f"run = {run_id} has no stored trace: {run.trace_path} is "
+                           "gone") from exc
+        version = next((v.version for v in self.store.recipe_versions(run.recipe_name)
+                        if v.sha256 == run.recipe_sha256), None)
+        return {"run": {**run.as_dict(), "version": version}, **found,
+                "rows": EncodedJson(found["rows"])}
 
     def v_preview(self, payload: dict[str, Any]) -> dict[str, Any]:
         stored = self._stored(text(payload, "name", max_length=64))
@@ -248,7 +289,7 @@ class RecipeService:
         return stored
 
     # -- running ----------------------------------------------------------------------------
-    def _compile(self, name: str) -> tuple[Any, CompiledRecipe]:
+    def _compile(self, name: str) -> tuple[Any, CompiledRecipe, dict[str, int]]:
         stored = self._stored(name)
         check = stored.check or {}
         if stored.check is None:
@@ -262,13 +303,15 @@ class RecipeService:
         loaded = load_recipe_located(stored.text, name)
         compiled = compile_recipe(loaded.recipe, self.cell, self.p, self._points(),
                                   self.ctl.current_joints())
-        return stored, compiled
+        lines = {item.path: pos[0] for item in compiled.items
+                 if (pos := loaded.position(item.path)) is not None}
+        return stored, compiled, lines
 
     def v_run(self, payload: dict[str, Any]) -> dict[str, Any]:
         name = text(payload, "name", max_length=64)
         holder = payload["_holder"]
         step_mode = flag(payload, "step_mode")
-        stored, compiled = self._compile(name)
+        stored, compiled, lines = self._compile(name)
         run_id = self.store.start_run(name, stored.sha256, who=holder,
                                       detail={"step_mode": step_mode})
         self.store.audit("run", who=holder, detail={"recipe": name, "run": run_id})
@@ -277,9 +320,10 @@ class RecipeService:
         if step_mode:
             with self._lock:
                 self._stepping = {"name": name, "compiled": compiled, "next": 0,
-                                  "run": run_id, "t0": time.monotonic(), "holder": holder}
+                                  "run": run_id, "t0": time.monotonic(), "holder": holder,
+                                  "lines": lines}
             return {"run": run_id, "step_mode": True, "steps": len(compiled.items)}
-        motion = self._start(compiled, compiled.program(), name, holder, run_id, 0)
+        motion = self._start(compiled, compiled.program(), name, holder, run_id, 0, lines)
         watcher = threading.Thread(target=self._finish, args=(motion, name, run_id, compiled),
                                    daemon=True, name=f"agebot-run-{run_id}")
         watcher.start()
@@ -296,7 +340,7 @@ class RecipeService:
             "cycle_time_s"), "chambers": motion.meta.get("chamber_times", {})}
 
     def _start(self, compiled: CompiledRecipe, program: MotionProgram, name: str, holder: str,
-               run_id: int, first_item: int) -> Any:
+               run_id: int, first_item: int, lines: dict[str, int] | None = None) -> Any:
         ctl = self.ctl
         # Planning a recipe (its feed tables) is seconds of CPU, in the worker process like a
         # check: in this process it held the GIL that the 2 kHz loop needs, and the drives
@@ -305,7 +349,9 @@ class RecipeService:
         chunks, end = self._pool.submit(plan_in_worker, program, start,
                                         compiled.params).result(timeout=CHECK_TIMEOUT_S)
         planned = (unpickle_blocks(chunks), end, start)
-        items = [(getattr(item, "path", ""), item.chamber) for item in compiled.items]
+        # (recipe path, chamber, line in the recipe's text) of each item
+        items = [(getattr(item, "path", ""), item.chamber, (lines or {}).get(item.path))
+                 for item in compiled.items]
         was_recording = ctl.trace is not None
         if not was_recording:
             ctl.call(lambda: ctl.cmd_record(True))
@@ -323,6 +369,8 @@ class RecipeService:
             ctl.call(lambda: ctl.cmd_record(False))
             trace = ctl.last_trace
             if trace is not None:
+                trace.params = compiled.params  # the recipe's tool, for the TCP columns
+                trace.segment_speeds = segment_speeds(compiled.program())
                 path, summary = self._save_trace(trace, self.trace_dir / f"run-{run_id}.csv")
                 trace_path = None if path is None else str(path)
         self.store.finish_run(run_id, outcome, cycle_time_s=motion.ended - motion.started,  # type: ignore[arg-type]
@@ -359,8 +407,8 @@ class RecipeService:
         csv_path = path if self.run_traces else None
         raw = trace.dump_raw(path.with_suffix(".raw"))
         try:
-            return self._pool.submit(csv_from_raw, raw, csv_path, trace.params).result(
-                timeout=CHECK_TIMEOUT_S)
+            return self._pool.submit(csv_from_raw, raw, csv_path, trace.params,
+                                     trace.segment_speeds).result(timeout=CHECK_TIMEOUT_S)
         except (BrokenProcessPool, RuntimeError, FutureTimeout) as exc:
             log.warning("trace of %s summed up in the controller's process: worker %s",
                         path.name, type(exc).__name__)
@@ -378,7 +426,7 @@ class RecipeService:
         program = compiled.program()
         segment = program.segments[k]
         motion = self._start(compiled, MotionProgram((segment,)), stepping["name"],
-                             payload["_holder"], stepping["run"], k)
+                             payload["_holder"], stepping["run"], k, stepping.get("lines"))
         motion.done.wait(MAX_RUN_WAIT_S)
         stepping["next"] = k + 1
         done = stepping["next"] >= len(program.segments)

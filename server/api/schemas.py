@@ -52,6 +52,10 @@ STATE = _obj({
     "drives": {"type": "array", "items": DRIVE, "minItems": 7, "maxItems": 7},
     "alarms": {"type": "array", "items": ALARM},
     "deadline_misses": INT,
+    "io": {"type": "object", "additionalProperties": BOOL},
+    "io_forced": {"type": "array", "items": STR},
+    "line": _obj({"cycles": INT, "parts_per_hour": NULLABLE_NUM,
+                  "part": {"enum": ["none", "load", "gripper", "unload"]}}),
 }, ["schema", "t", "robot_id", "mode", "state", "units", "joints", "joint_velocities", "X",
     "tcp", "override", "estop", "enabled", "program", "drives", "alarms"])
 EVENT = _obj({"schema": {"const": "agebot.event/1"}, "t": NUM, "kind": STR}, None)
@@ -59,6 +63,16 @@ ERROR = _obj({"ok": {"const": False}, "error": {"type": "string", "minLength": 3
               "check": {"type": "object"},  # recipes/upload, recipes/check: the report
               "run": {"type": "object"}},  # recipes/run with wait: the run record
              ["ok", "error"], extra=False)
+SIGNAL = _obj({"name": STR, "direction": {"enum": ["input", "output"]}, "state": BOOL,
+               "forced": BOOL, "source": {"enum": ["simulated", "forced", "program"]}},
+              extra=False)
+FORCED = {"signal": STR, "state": BOOL, "forced": BOOL}
+ALARM_RECORD = _obj({"id": INT, "code": STR, "text": STR, "axis": NULLABLE_STR,
+                     "raised_unix_s": NUM, "acknowledged_unix_s": NULLABLE_NUM,
+                     "acknowledged_by": NULLABLE_STR, "cleared_unix_s": NULLABLE_NUM},
+                    extra=False)
+AUDIT_ENTRY = _obj({"id": INT, "time_unix_s": NUM, "who": STR, "action": STR,
+                    "detail": {"type": "object"}}, extra=False)
 POINT = _obj({"name": STR, "frame": {"enum": ["ACS", "MCS", "PCS"]}, "pcs": NULLABLE_STR,
               "values": VEC7, "elbow": {"enum": [1, -1]}}, ["name", "frame", "values"])
 
@@ -87,6 +101,11 @@ REPLIES: dict[str, dict[str, Any]] = {
     "points/delete": _ok({"deleted": STR}),
     "kinematics/forward": _ok({"X": VEC7}),
     "kinematics/inverse": _ok({"joints": VEC7}),
+    "alarms/history": _ok({"alarms": {"type": "array", "items": ALARM_RECORD}}),
+    "audit/list": _ok({"entries": {"type": "array", "items": AUDIT_ENTRY}}),
+    "io/list": _ok({"signals": {"type": "array", "items": SIGNAL}}),
+    "io/force": _ok(FORCED),
+    "io/release": _ok(FORCED),
 }
 
 

@@ -28,6 +28,8 @@ from agebot_core.params import AXIS_NAMES, X_NAMES, RobotParams
 from agebot_core.units import joints_from_display, joints_to_display, x_from_display, x_to_display
 from server.api import moves
 from server.api.auth import LOCAL_PENDANT_USER, Authenticator, Caller
+from server.api.history import AlarmRecorder, HistoryVerbs
+from server.api.io_verbs import IoVerbs
 from server.api.lease import ControlLease
 from server.api.validate import (
     ApiError,
@@ -86,7 +88,8 @@ class ApiService:
     def __init__(self, session: zenoh.Session, robot_id: str, controller: Controller,
                  store: Store, params: RobotParams, cell: Cell,
                  restart_drive: Callable[[str], dict[str, Any]] | None = None,
-                 recipes: Any = None, local_pendant: bool = False) -> None:
+                 recipes: Any = None, local_pendant: bool = False,
+                 alarm_history: AlarmRecorder | None = None) -> None:
         self.session = session
         self.robot_id = robot_id
         self.ctl = controller
@@ -95,6 +98,7 @@ class ApiService:
         self.cell = cell
         self._restart_drive = restart_drive
         self.recipes = recipes
+        self.alarm_history = alarm_history
         self.lease = ControlLease(on_expire=self._lease_expired)
         self.auth = Authenticator(store, local_pendant)
         self.handlers: dict[str, tuple[Handler, bool, Role]] = {}
@@ -123,8 +127,11 @@ class ApiService:
     def _register(self) -> None:
         """Every verb with its handler, whether it needs the control lease, and its least role
         (:mod:`server.roles`): reads, ``stop`` and ``estop`` are open to every client."""
+        history = HistoryVerbs(self.store, self.alarm_history)
         verbs: dict[str, tuple[Handler, bool, Role]] = {
             "state": (self.v_state, False, "viewer"), "alarms": (self.v_alarms, False, "viewer"),
+            "alarms/history": (history.v_alarms_history, False, "viewer"),
+            "audit/list": (history.v_audit_list, False, "engineer"),
             "estop": (self.v_estop, False, "viewer"), "stop": (self.v_stop, False, "viewer"),
             "control/status": (self.v_control_status, False, "viewer"),
             "control/release": (self.v_release, False, "viewer"),
@@ -156,6 +163,7 @@ class ApiService:
             "users/update": (self.v_users_update, False, "admin"),
             "users/remove": (self.v_users_remove, False, "admin"),
         }
+        verbs.update(IoVerbs(self.ctl, self.store).handlers())  # io/list, io/force, io/release
         if self.recipes is not None:
             for verb, entry in self.recipes.handlers().items():
                 verbs[f"recipes/{verb}"] = entry
@@ -276,7 +284,8 @@ class ApiService:
         return dict(self.ctl.call(self.ctl.cmd_disable))
 
     def v_reset(self, payload: dict[str, Any]) -> dict[str, Any]:
-        result = self.ctl.call(self.ctl.cmd_reset)
+        who = payload["_who"] or payload["_holder"]
+        result = self.ctl.call(lambda: self.ctl.cmd_reset(who))
         self.store.audit("reset", who=payload["_holder"])
         return dict(result)
 

@@ -11,3 +11,10 @@ places:
   rinsing: {kind: chamber, x: [-1900.0, -700.0], y: [-400.0, 900.0], z: [2400.0, 3400.0], nozzles: 6}
   drying:  {kind: chamber, x: [-1900.0, -700.0], y: [-400.0, 900.0], z: [3600.0, 4600.0], nozzles: 4}
   unload:  {kind: station, x: [-1900.0, -700.0], y: [-400.0, 900.0], z: [4800.0, 5600.0]}
+# The simulated line (docs/recipes.md, "The simulated line"), times in s.
+line:
+  part_interval: 5.0          # from a pick at the load station to the next part there
+  gripper_close_time: 0.3     # from the gripper output on to gripper_closed on
+  gripper_open_time: 0.3      # from the gripper output off to gripper_closed off
+  chamber_recovery: 2.0       # from a chamber's last output off to chamber_ready on
+  part_at_start: true         # a part waits at the load station when the cell starts

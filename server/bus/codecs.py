@@ -9,7 +9,7 @@ length and non-finite numbers, with a :class:`CodecError` that names the field.
 ``<BBHIqq`` + n x ``ddd``::
 
     0  u8   version        1
-    1  u8   count n        samples in the frame, 1..8 in real time (up to 64 in virtual
+    1  u8   count n        samples in the frame, 1..8 in real time (up to 240 in virtual
                            time, :data:`MAX_VIRTUAL_SAMPLES`)
     2  u16  flags          bit 0 (:data:`SETPOINT_MONOTONIC`): ``t_ns`` is the sender's
                            CLOCK_MONOTONIC (``time.monotonic_ns()``) at which the first sample
@@ -87,7 +87,7 @@ import numpy as np
 VERSION = 1
 """Version byte of every drive-bus payload."""
 MAX_SAMPLES = 8
-"""Most samples in one real-time setpoint frame (4 ms, DESIGN.md section 6)."""
+"""Most samples in one real-time setpoint frame (4 ms; docs/architecture.md "Periods")."""
 MAX_VIRTUAL_SAMPLES = 240
 """Most samples in one frame in virtual time (120 ms; the header's count is one byte): larger
 frames spread the lockstep round trip through Zenoh over more simulated time. The degreasing

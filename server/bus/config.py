@@ -50,3 +50,4 @@ def load_cell_config(path: Path | str | None = None) -> Cell:
         return Cell.from_config(read_yaml(path or DEFAULT_CELL_CONFIG))
     except ConfigError as exc:
         raise ConfigError(f"{path or DEFAULT_CELL_CONFIG}: {exc}") from exc
+

@@ -1,4 +1,4 @@
-"""Every Zenoh key expression of AGEBOT (DESIGN.md section 4).
+"""Every Zenoh key expression of AGEBOT (docs/api.md, docs/architecture.md).
 
 Public contract, prefix ``agebot/<robot_id>``:
 
@@ -36,7 +36,7 @@ API_VERBS: tuple[str, ...] = (
     "recipes/resume", "recipes/abort",
     "kinematics/forward", "kinematics/inverse",
 )
-"""The API verbs of DESIGN.md section 4 (a verb may hold one ``/``)."""
+"""The core API verbs (docs/api.md "Verbs"; a verb may hold one ``/``)."""
 
 DRIVE_CHANNELS: tuple[str, ...] = ("setpoint", "actual", "control", "alive")
 """Last chunk of the per-axis drive keys."""

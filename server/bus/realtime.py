@@ -131,7 +131,7 @@ def _set_autogroup_nice(nice: int = -20) -> str:
 
 
 def make_background(niceness: int = 0, own_session: bool = False) -> None:
-    """Drop the loops' nice -20 that a helper of the cell inherited, down to ``niceness``.
+    """Drop the loops' nice -20 that a child process of the cell inherited, down to ``niceness``.
 
     For the HMI server and the recipe-check worker. ``own_session`` also leaves the loops'
     autogroup (a new session is a new autogroup): inside it, a thread at normal nice gets only

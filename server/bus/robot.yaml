@@ -1,7 +1,7 @@
 # AGEBOT robot config: the one file that holds the design parameters (eq. 2 of the paper),
 # the axis limits and the drive parameters. Lengths in mm, angles in deg, time in s.
 units: {length: mm, angle: deg}
-geometry:            # ERRATA.md reference values
+geometry:            # reference values (docs/architecture.md "Reference robot")
   L1: 250.0          # arm base above the belt carriage
   L2: 900.0
   L3: 800.0

@@ -35,7 +35,7 @@ DIRECT_LINK_ENDPOINT = "tcp/127.0.0.1:0"
 """Where the controller of an open cell on loopback listens as a Zenoh peer (a free port,
 announced by the router's gossip): a script in peer mode on the same host then links to the
 controller directly, one Zenoh hop instead of two through the router (``api/state`` p50
-0.63 -> 0.47 ms, session 20). A router does not forward between two peers, so this is only
+0.63 -> 0.47 ms). A router does not forward between two peers, so this is only
 for a cell that nothing off this host can reach (docs/api.md, "Links")."""
 
 TX_QUEUE_BATCHES = 16

@@ -1,6 +1,6 @@
 """``agebot serve``: the whole cell on one machine, supervised.
 
-Processes (DESIGN section 3): this supervisor hosts the embedded Zenoh router; it starts the
+Processes (docs/architecture.md): this supervisor hosts the embedded Zenoh router; it starts the
 controller process (controller, Zenoh API, store), seven drive processes and the HMI process,
 all linked only through Zenoh. A drive that dies is reported and can be restarted on request
 (``agebot/<id>/supervisor/restart``), never silently respawned. Ctrl-C or SIGTERM stops every

@@ -1,6 +1,6 @@
 """The motion controller: 2 kHz interpolation, cell state machine, drive supervision.
 
-States (DESIGN section 4): ``disabled`` -> (enable) -> ``standby`` <-> ``moving`` ->
+States (docs/architecture.md): ``disabled`` -> (enable) -> ``standby`` <-> ``moving`` ->
 ``stopping`` -> ``standby``; any drive fault or lost drive -> ``error_stop``; an E-stop ->
 ``estop`` (latched). Both of the last two need ``reset`` (-> ``disabled``), which only succeeds
 once every drive is alive and free of faults.
@@ -55,6 +55,8 @@ from server.bus import codecs
 from server.bus.realtime import make_loop_thread_realtime
 from server.controller.drive_link import DriveBus
 from server.controller.jog import Jog
+from server.controller.line import CHAMBER_OUTPUTS, Line, LineConfig
+from server.controller.line_io import LineIo
 from server.controller.trace import TraceRecorder
 
 log = logging.getLogger("agebot.controller")
@@ -69,7 +71,7 @@ LOOP_STATS_PERIOD_S = 1.0
 DT = 0.0005
 """Interpolation cycle [s] (2 kHz)."""
 FRAME_SAMPLES_RT = 8
-"""Samples per frame in real time (a frame every 4 ms, the most DESIGN.md allows)."""
+"""Samples per frame in real time (a frame every 4 ms, :data:`codecs.MAX_SAMPLES`)."""
 FRAME_SAMPLES_VT = codecs.MAX_VIRTUAL_SAMPLES
 """Samples per frame in virtual time (120 ms): one lockstep round trip with the drives costs
 several ms of wall time, so the frame is as long as the bus allows."""
@@ -181,7 +183,7 @@ class Controller:
     def __init__(self, params: RobotParams, cell: Cell, link: DriveBus, *,
                  virtual_time: bool = False,
                  on_event: Callable[[dict[str, Any]], None] | None = None,
-                 robot_id: str = "agebot1") -> None:
+                 robot_id: str = "agebot1", line: LineConfig | None = None) -> None:
         self.p = params
         self.cell = cell
         self.link = link
@@ -252,6 +254,12 @@ class Controller:
         self._segment = -1
         self.outputs: dict[str, str] = {}
         """Cell outputs set by recipes (``spray``, ``air``, ...): ``on``/``off``."""
+        self.interp.hold_at_waits = True  # a recipe's wait holds until the line says so
+        self.io = LineIo(Line([n for n, pl in cell.places.items() if pl.kind == "chamber"],
+                              line, self._robot_place), self.emit)
+        """The simulated line (:mod:`server.controller.line`) and the program's waits."""
+        self._wait_failure: str | None = None
+        """Why the running recipe fails at a wait (its controlled stop is under way)."""
 
     # -- thread plumbing --------------------------------------------------------------------
     def start(self) -> None:
@@ -450,10 +458,11 @@ class Controller:
         first = self.sample
         if self.trace is not None:  # the actuals taken in since the last frame
             self._trace_measured()
+        self.io.advance(self.now)
         k = 0
         while k < n:
             if (n - k >= BATCH_MIN_CYCLES and self.interp.busy and not self.jog.active
-                    and self._enable_step is None):
+                    and self._enable_step is None and self.interp.waiting is None):
                 k += self._cycles(samples[k:])
                 continue
             self._cycle()
@@ -487,6 +496,8 @@ class Controller:
                 else:
                     self._interp_finished()
         elif self.interp.busy:
+            if self.io.wait is not None:
+                self._poll_wait()
             sp = self.interp.step()
             self.cmd = np.array(sp.position)
             self.cmd_vel = np.array(sp.velocity)
@@ -545,12 +556,62 @@ class Controller:
                        for lk in self.link.links)
 
     def _io_event(self, name: str, value: Any, segment: int) -> None:
-        """An I/O marker passed: ``io`` markers carry ``"spray=on air=off"`` style outputs."""
+        """An I/O marker passed: ``io`` markers carry ``"spray=on air=off"`` style outputs
+        (the line sets them in the active chamber), ``wait`` markers hold the motion."""
+        chamber = (self._recipe_item(self.motion, segment)[1]
+                   if self.motion is not None and self.motion.kind == "recipe" else None)
         if name == "io" and isinstance(value, str):
             for pair in value.split():
                 key, _, state = pair.partition("=")
                 self.outputs[key] = state
+            self.io.set_outputs(value, chamber, self.now)
         self.emit("io", name=name, value=value, segment=segment, outputs=dict(self.outputs))
+        if name == "wait" and isinstance(value, str) and self.interp.waiting is not None:
+            failure = self.io.begin_wait(value, chamber, self._step_where(segment))
+            if failure is not None:
+                self._fail_at_wait(failure)
+
+    def _step_where(self, segment: int) -> str:
+        """``steps[3] (line 12)``: the recipe step of program ``segment`` and its line."""
+        if self.motion is None:
+            return f"segment {segment}"
+        path, _, k = self._recipe_item(self.motion, segment)
+        items = self.motion.meta.get("items") or []
+        line = items[k][2] if 0 <= k < len(items) and len(items[k]) > 2 else None
+        return f"{path or f'segment {segment}'}" + (f" (line {line})" if line else "")
+
+    def _poll_wait(self) -> None:
+        """A cycle at a wait: go on once the signal has its state, fail at the timeout."""
+        if self.interp.waiting is None:  # stopped or E-stopped at the wait
+            self.io.wait = None
+            return
+        held = self.interp.status == InterpStatus.PAUSED
+        result = self.io.poll_wait(self.now, DT, held)
+        if result is True:
+            self.interp.release_wait()
+        elif isinstance(result, str):
+            self._fail_at_wait(result)
+
+    def _fail_at_wait(self, message: str) -> None:
+        """The run fails at its wait: a controlled stop there (the robot stands already)."""
+        self.io.wait = None
+        self._wait_failure = message
+        log.warning("recipe failed at t=%.4f s: %s", self.now, message)
+        self._controlled_stop()
+
+    def _robot_place(self) -> str | None:
+        """The place whose box the commanded wrist centre is over (x and z in MCS)."""
+        x, z = float(self.x_cmd[0]), float(self.x_cmd[2])
+        for name, place in self.cell.places.items():
+            if place.x[0] <= x <= place.x[1] and place.z[0] <= z <= place.z[1]:
+                return name
+        return None
+
+    def cmd_io_force(self, signal: str, state: bool) -> dict[str, Any]:
+        return self.io.force(signal, state, self.now)
+
+    def cmd_io_release(self, signal: str) -> dict[str, Any]:
+        return self.io.release(signal, self.now)
 
     def _recipe_item(self, motion: Motion, segment: int | None = None
                      ) -> tuple[str, str | None, int]:
@@ -565,13 +626,14 @@ class Controller:
 
     def _trace_measured(self) -> None:
         """Hand the measured part of the next trace rows to the recorder (once per frame:
-        the actuals only change between frames)."""
+        the actuals only change between frames), with the program segment being executed."""
         assert self.trace is not None
         links = self.link.links
         self.trace.measured(
             self.act, self.x_cmd, self.x_act,
             [lk.actual.following_error if lk.actual else 0.0 for lk in links],
-            [int(lk.actual.state) if lk.actual else -1 for lk in links])
+            [int(lk.actual.state) if lk.actual else -1 for lk in links],
+            self._segment if self.interp.busy else -1)
 
     def _x_of(self, theta: np.ndarray) -> np.ndarray:
         x, y, z, phi = sm_forward_xp(theta[0], theta[1], theta[2], theta[3], self.p, SCALAR)
@@ -814,6 +876,12 @@ class Controller:
         motion.outcome = outcome
         motion.error = error
         motion.ended = self.now
+        self._wait_failure = None
+        if motion.kind == "recipe":
+            self.io.run_ended(self.now, outcome == "done")
+            if outcome != "done":  # as the line: no chamber output stays on
+                self.outputs.update({k: "off" for k, v in self.outputs.items()
+                                     if v == "on" and k in CHAMBER_OUTPUTS})
         self.program_info = {"kind": "idle"}
         self.emit("motion_done" if outcome == "done" else "motion_ended",
                   **motion.result())
@@ -839,7 +907,12 @@ class Controller:
                 self._motion_finished("stopped", "E-stop or error stop")
             return
         outcome: tuple[str, str | None] | None = None
-        if status == InterpStatus.ERROR:
+        if self._wait_failure is not None and self.motion is not None:
+            outcome = ("failed", self._wait_failure)
+            if not self.virtual_time:
+                self._settling = (self.sample, time.monotonic() + SETTLE_TIMEOUT_S, *outcome)
+                return
+        elif status == InterpStatus.ERROR:
             self.raise_alarm("motion_failed", f"motion failed: {self.interp.error}")
             outcome = ("failed", self.interp.error)
         elif self.motion is not None:
@@ -932,7 +1005,8 @@ class Controller:
                 self._control(codecs.CW_SHUTDOWN)
         return {"state": self.state.value}
 
-    def cmd_reset(self) -> dict[str, Any]:
+    def cmd_reset(self, by: str = "cell") -> dict[str, Any]:
+        """Clear faults and alarms; the ``reset`` event names ``by``, who acknowledged them."""
         if self.state in (CellState.MOVING, CellState.STOPPING) or self._busy():
             raise ControllerError("reset refused: the robot is still moving")
         dead = [lk.axis for lk in self.link.links if not lk.alive or lk.actual is None]
@@ -945,7 +1019,7 @@ class Controller:
         self.alarms.clear()
         self.interp.reset()
         self._set_state(CellState.DISABLED)
-        self.emit("reset")
+        self.emit("reset", by=by)
         return {"state": self.state.value}
 
     def cmd_override(self, fraction: float) -> dict[str, Any]:
@@ -1146,5 +1220,6 @@ class Controller:
             "deadline_misses": self.deadline_misses,
             "virtual_time": self.virtual_time,
             "loop": self._loop_stats(),
+            **self.io.line.snapshot(),
         }
 

@@ -25,6 +25,7 @@ import zenoh
 from agebot_core.params import RobotParams
 from agebot_core.planning import warm_up_feed_cycle
 from agebot_core.units import joints_from_display, joints_to_display
+from server.api.history import AlarmRecorder
 from server.api.service import ApiService
 from server.api.validate import ApiError
 from server.bus import keys
@@ -34,6 +35,7 @@ from server.bus.zenoh_session import DEFAULT_ENDPOINT, open_session
 from server.cli.lifetime import watch_supervisor
 from server.controller.controller import STATE_PERIOD_S, Controller
 from server.controller.drive_link import DriveBus, DriveLink
+from server.controller.line import LineConfig
 from server.controller.trace import add_trace_arguments
 from server.drives.inproc import InProcessDrives
 from server.store import Store
@@ -96,6 +98,7 @@ class ControllerProcess:
         interrupted = self.store.mark_interrupted_runs()
         self.store.audit("controller_start", who="controller",
                          detail={"interrupted_runs": interrupted})
+        self.alarm_history = AlarmRecorder(self.store)
         self._events = self.session.declare_publisher(keys.events_key(args.robot_id))
         self._state_pub = self.session.declare_publisher(keys.state_key(args.robot_id))
         self.link: DriveBus
@@ -105,11 +108,13 @@ class ControllerProcess:
             self.link = DriveLink(self.session, args.robot_id, lockstep=args.virtual_time)
         warm_up_feed_cycle()  # now, not in the first cycle of a run's first CP block
         self.controller = Controller(params, cell, self.link, virtual_time=args.virtual_time,
-                                     on_event=self.publish_event, robot_id=args.robot_id)
+                                     on_event=self.publish_event, robot_id=args.robot_id,
+                                     line=LineConfig.from_file(args.cell))
         self.api = ApiService(self.session, args.robot_id, self.controller, self.store, params,
                               cell, restart_drive=self.restart_drive,
                               recipes=self._recipes(params, cell),
-                              local_pendant=args.local_pendant and not args.secure)
+                              local_pendant=args.local_pendant and not args.secure,
+                              alarm_history=self.alarm_history)
         self._token = self.session.liveliness().declare_token(
             keys.controller_alive_key(args.robot_id))
         self.stop_event = threading.Event()
@@ -136,7 +141,8 @@ class ControllerProcess:
                              run_traces=not self.args.no_run_traces)
 
     def publish_event(self, event: dict[str, Any]) -> None:
-        """Publish one event (thread-safe)."""
+        """Publish one event (thread-safe); alarms and resets also go to the alarm history."""
+        self.alarm_history.note(event)
         self._events.put(json.dumps(event, allow_nan=False, default=float))
 
     def restart_drive(self, axis: str) -> dict[str, Any]:
@@ -206,6 +212,7 @@ class ControllerProcess:
             self.api.recipes.close()
         self._token.undeclare()
         self.link.close()
+        self.alarm_history.close()
         self.store.close()
         self.session.close()
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import io
+import json
 import math
 import re
 import time
@@ -15,10 +16,12 @@ import numpy as np
 
 from agebot_core.checks.limits import check_trajectory
 from agebot_core.checks.preflight import DT
-from agebot_core.kinematics import pm_forward_codes
+from agebot_core.kinematics import pm_forward_codes, tcp_pose
 from agebot_core.kinematics._xp import ARRAY
 from agebot_core.kinematics.sm import sm_forward_xp
 from agebot_core.params import AXIS_NAMES, DEFAULT_PARAMS, X_NAMES, RobotParams
+from agebot_core.planning import MotionProgram
+from agebot_core.planning.program import CP_SEGMENTS, Dwell
 from agebot_core.units import joint_unit, joints_to_display, x_to_display, x_unit
 
 TRACE_KEEP_RUNS = 100
@@ -80,9 +83,10 @@ CSV_CHUNK_ROWS = 200
 """Rows formatted between two hand-overs of the GIL."""
 
 
-def trace_columns() -> list[str]:
-    """``t_s``, commanded and actual joints, X commanded and measured, following errors,
-    drive states."""
+def raw_columns() -> list[str]:
+    """Columns of a recorded row (the recorder's layout, SI): ``t_s``, commanded and actual
+    joints, X commanded and measured, following errors, drive states, ``segment`` (the program
+    segment being executed, -1 when none)."""
     cols = ["t_s"]
     cols += [f"{a}_cmd_{joint_unit(i)}" for i, a in enumerate(AXIS_NAMES)]
     cols += [f"{a}_act_{joint_unit(i)}" for i, a in enumerate(AXIS_NAMES)]
@@ -90,7 +94,33 @@ def trace_columns() -> list[str]:
     cols += [f"{n}_act_{x_unit(i)}" for i, n in enumerate(X_NAMES)]
     cols += [f"{a}_ferr_{joint_unit(i)}" for i, a in enumerate(AXIS_NAMES)]
     cols += [f"{a}_state" for a in AXIS_NAMES]
-    return cols
+    return [*cols, "segment"]
+
+
+def trace_columns() -> list[str]:
+    """Columns of the CSV: :func:`raw_columns`, then the programmed TCP speed of the segment
+    (``prog_speed_mm_s``, empty (NaN) outside a CP move) and the TCP position commanded and
+    measured (``tcp_x_cmd_mm`` ... ``tcp_z_act_mm``, with the trace's tool). Columns only
+    ever come at the end: a reader that takes them by name reads older traces too."""
+    tcp = [f"tcp_{c}_{kind}_mm" for kind in ("cmd", "act") for c in "xyz"]
+    return [*raw_columns(), "prog_speed_mm_s", *tcp]
+
+
+RAW_COLUMNS = len(raw_columns())
+SEGMENT = RAW_COLUMNS - 1
+"""Index of the ``segment`` column."""
+
+
+def segment_speeds(program: MotionProgram) -> np.ndarray:
+    """Programmed TCP speed [mm/s] of each segment of ``program``: a CP move's ``speed``, 0 for
+    a dwell, NaN for a PTP (a fraction of the axis limits, no TCP speed) and a marker."""
+    out = np.full(len(program.segments), np.nan)
+    for k, seg in enumerate(program.segments):
+        if isinstance(seg, CP_SEGMENTS):
+            out[k] = float(seg.speed) * 1e3
+        elif isinstance(seg, Dwell):
+            out[k] = 0.0
+    return out
 
 
 BLOCK_ROWS = 8192
@@ -113,24 +143,32 @@ class TraceRecorder:
         self.max_rows = max_rows
         self._blocks: list[np.ndarray] = []
         self._rows = 0
-        self._measured = np.zeros(len(trace_columns()))
+        self._measured = np.zeros(RAW_COLUMNS)
         self._measured[36:43] = -1.0
+        self._measured[SEGMENT] = -1.0
         self.dropped = 0
+        self.segment_speeds: np.ndarray | None = None
+        """Programmed speed [mm/s] per program segment (:func:`segment_speeds`) for the CSV's
+        ``prog_speed_mm_s``; None: that column stays empty."""
 
     def __len__(self) -> int:
         return self._rows
 
     def measured(self, act: np.ndarray, wrist_hint: np.ndarray, x_act: np.ndarray,
-                 ferr: Sequence[float] | np.ndarray, states: Sequence[int] | np.ndarray) -> None:
+                 ferr: Sequence[float] | np.ndarray, states: Sequence[int] | np.ndarray,
+                 segment: int = -1) -> None:
         """The measured part of the next rows: joints [m, rad], a start of the wrist FK of the
         commanded joints (``[alpha, beta, gamma]`` or a whole X [rad]: its last three values),
-        X measured [m, rad], following errors [m, rad], CiA 402 states (-1: no actual)."""
+        X measured [m, rad], following errors [m, rad], CiA 402 states (-1: no actual), the
+        program segment being executed (-1: none; given once per frame, so it changes up to a
+        frame late)."""
         m = self._measured
         m[8:15] = act
         m[19:22] = np.asarray(wrist_hint, dtype=float)[-3:]
         m[22:29] = x_act
         m[29:36] = ferr
         m[36:43] = states
+        m[SEGMENT] = segment
 
     def add(self, t: np.ndarray, cmd: np.ndarray) -> None:
         """Cycles: times [s] (m,) and commanded joints [m, rad] (m, 7), beside the last
@@ -157,7 +195,7 @@ class TraceRecorder:
         """Rows ``start:stop`` in SI, X commanded still empty (a copy)."""
         stop = self._rows if stop is None else min(stop, self._rows)
         if stop <= start:
-            return np.zeros((0, self._measured.shape[0]))
+            return np.zeros((0, RAW_COLUMNS))
         parts = []
         for b in range(start // BLOCK_ROWS, (stop - 1) // BLOCK_ROWS + 1):
             lo = max(start - b * BLOCK_ROWS, 0)
@@ -170,8 +208,8 @@ class TraceRecorder:
         return trace_summary(self._raw(), self.params)
 
     def as_array(self) -> np.ndarray:
-        """Rows in display units (mm, deg), shape (n, columns)."""
-        return _to_display(_with_x_cmd(self._raw(), self.params))
+        """Rows as in the CSV (display units: mm, deg), shape (n, len(trace_columns()))."""
+        return _csv_rows(self._raw(), self.params, self.segment_speeds)
 
     def dump_raw(self, path: Path | str) -> Path:
         """Write the rows as they are (SI, X commanded still empty) to a binary file of
@@ -199,7 +237,7 @@ class TraceRecorder:
         (in the controller's process, beside the 2 kHz loop: formatting float by float, then
         writing one 11 MB string, held the loop up for 200-450 ms after a 10 s run). A recipe
         run's trace goes through :meth:`dump_raw` and :func:`csv_from_raw` instead."""
-        _write_rows(out, self._raw, self._rows, self.params)
+        _write_rows(out, self._raw, self._rows, self.params, self.segment_speeds)
 
     def save(self, path: Path | str) -> Path:
         """Write the CSV file."""
@@ -233,32 +271,52 @@ def trace_summary(rows: np.ndarray, params: RobotParams = DEFAULT_PARAMS) -> dic
 
 
 def csv_from_raw(raw_path: Path | str, csv_path: Path | str | None,
-                 params: RobotParams = DEFAULT_PARAMS) -> tuple[Path | None, dict[str, Any]]:
+                 params: RobotParams = DEFAULT_PARAMS,
+                 speeds: np.ndarray | None = None) -> tuple[Path | None, dict[str, Any]]:
     """Write the CSV of a :meth:`TraceRecorder.dump_raw` file to ``csv_path`` (none when it
     is None) and delete the raw file (runs in the recipe worker process); returns the path
-    and the :func:`trace_summary` of the rows."""
+    and the :func:`trace_summary` of the rows. ``params`` carry the run's tool (the TCP
+    columns), ``speeds`` the programmed speed per segment (:func:`segment_speeds`)."""
     raw_path = Path(raw_path)
-    rows = np.fromfile(raw_path, dtype=np.float64).reshape(-1, len(trace_columns()))
+    rows = np.fromfile(raw_path, dtype=np.float64).reshape(-1, RAW_COLUMNS)
     summary = trace_summary(rows, params)
     if csv_path is not None:
         csv_path = Path(csv_path)
         csv_path.parent.mkdir(parents=True, exist_ok=True)
         with csv_path.open("w", encoding="utf-8") as f:
-            _write_rows(f, lambda start, stop: rows[start:stop].copy(), rows.shape[0], params)
+            _write_rows(f, lambda start, stop: rows[start:stop].copy(), rows.shape[0], params,
+                        speeds)
     raw_path.unlink()
     return csv_path, summary
 
 
 def _write_rows(out: TextIO, raw: Callable[[int, int], np.ndarray], count: int,
-                params: RobotParams) -> None:
+                params: RobotParams, speeds: np.ndarray | None = None) -> None:
     """The CSV header and ``count`` rows; ``raw(start, stop)`` gives a copy of SI rows."""
     columns = trace_columns()
     out.write(",".join(columns) + "\n")
-    fmt = ",".join(["%.17g"] * 36 + ["%d"] * (len(columns) - 36))
+    ints = RAW_COLUMNS - 36  # drive states and the segment
+    fmt = ",".join(["%.17g"] * 36 + ["%d"] * ints + ["%.17g"] * (len(columns) - 36 - ints))
     for start in range(0, count, CSV_CHUNK_ROWS):
-        chunk = _to_display(_with_x_cmd(raw(start, start + CSV_CHUNK_ROWS), params))
+        chunk = _csv_rows(raw(start, start + CSV_CHUNK_ROWS), params, speeds)
         np.savetxt(out, chunk, fmt=fmt)
         time.sleep(0)  # in the controller's process: let the loop thread take the GIL
+
+
+def _csv_rows(raw: np.ndarray, params: RobotParams, speeds: np.ndarray | None) -> np.ndarray:
+    """SI rows (the recorder's layout) to the CSV's rows: X commanded filled in, display
+    units, the programmed speed of each row's segment and the TCP positions."""
+    rows = _to_display(_with_x_cmd(raw, params))
+    prog = np.full(len(rows), np.nan)
+    if speeds is not None and len(speeds) and len(rows):
+        seg = rows[:, SEGMENT].astype(int)
+        known = (seg >= 0) & (seg < len(speeds))
+        prog[known] = speeds[seg[known]]
+    tcp = np.zeros((len(rows), 6))
+    if len(rows):
+        tcp[:, :3] = tcp_pose(raw[:, 15:22], params)[:, :3, 3] * 1e3
+        tcp[:, 3:] = tcp_pose(raw[:, 22:29], params)[:, :3, 3] * 1e3
+    return np.column_stack([rows, prog, tcp])
 
 
 def _with_x_cmd(raw: np.ndarray, params: RobotParams) -> np.ndarray:
@@ -286,4 +344,58 @@ def _to_display(raw: np.ndarray) -> np.ndarray:
     out[:, 15:22] = x_to_display(raw[:, 15:22])
     out[:, 22:29] = x_to_display(raw[:, 22:29])
     out[:, 29:36] = joints_to_display(raw[:, 29:36])
+    return out
+
+
+READ_CHUNK_BYTES = 1 << 20
+
+
+def read_trace_rows(path: Path | str, points: int) -> dict[str, Any]:
+    """Every k-th row of a trace CSV, so that at most ``points`` remain (the first and the
+    last row always), for a client to plot and replay; runs in the recipe worker process.
+
+    Only the kept lines are parsed: the degreasing example's 120 MB file is counted and read
+    in about a second. Columns are those of the file's header (an older trace has fewer).
+
+    Returns:
+        ``columns``, ``rows`` (lists of floats in the file's units; None where the file has
+        no finite number, e.g. ``prog_speed_mm_s`` outside a CP move: JSON has no NaN),
+        ``samples`` (rows in the file) and ``every`` (k).
+    """
+    path = Path(path)
+    with path.open("rb") as f:
+        header = f.readline().decode("utf-8").strip()
+        lines = 0
+        last_newline = True
+        while chunk := f.read(READ_CHUNK_BYTES):
+            lines += chunk.count(b"\n")
+            last_newline = chunk.endswith(b"\n")
+        samples = lines + (0 if last_newline else 1)
+    columns = header.split(",") if header else []
+    every = max(1, math.ceil(max(samples - 1, 0) / max(points - 1, 1)))
+    rows: list[list[float | None]] = []
+    with path.open("rb") as f:
+        f.readline()
+        for k, line in enumerate(f):
+            if k % every == 0 or k == samples - 1:
+                rows.append([_finite(v) for v in line.decode("utf-8").split(",")])
+    return {"columns": columns, "rows": rows, "samples": samples, "every": every}
+
+
+def _finite(field: str) -> float | None:
+    """A CSV field as a float, None when it is empty or not finite."""
+    try:
+        value = float(field)
+    except ValueError:
+        return None
+    return value if math.isfinite(value) else None
+
+
+def read_trace_json(path: Path | str, points: int) -> dict[str, Any]:
+    """:func:`read_trace_rows` with the rows as JSON text, rounded to 6 decimals (1 nm,
+    1 µdeg): made in the worker process, so that the API's reply never formats ~10^5 floats
+    beside the controller's loop."""
+    out = read_trace_rows(path, points)
+    rows = [[None if v is None else round(v, 6) for v in row] for row in out["rows"]]
+    out["rows"] = json.dumps(rows, allow_nan=False, separators=(",", ":"))
     return out

@@ -211,7 +211,7 @@ _AXIS_DEFAULTS: dict[str, dict[str, float]] = {
     "l2": {**_MOTOR_WRIST, "following_error_window": 1.0},
     "l3": {**_MOTOR_WRIST, "following_error_window": 1.0},
 }
-# DESIGN.md section 2, in mm or deg based units (as the ``axes:`` section of robot.yaml).
+# docs/architecture.md "Axis and TCP limits", in mm or deg based units (as ``axes:`` in robot.yaml).
 _AXIS_LIMITS: dict[str, tuple[float, float, float, float, float]] = {
     "d1": (0.0, 6000.0, 1500.0, 3000.0, 30000.0),
     "th1": (-150.0, 150.0, math.degrees(2.0), math.degrees(6.0), math.degrees(60.0)),

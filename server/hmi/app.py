@@ -23,11 +23,14 @@ from viser.theme import TitlebarConfig, TitlebarImage
 from agebot_core.frames import Cell, Frame
 from agebot_core.params import RobotParams
 from server.hmi.drives import DrivesPanel
+from server.hmi.history import add_history_tabs
+from server.hmi.io import IoPanel
 from server.hmi.jog import JogPanel
 from server.hmi.link import CellLink, ClientFactory, agebot_factory
 from server.hmi.login import LoginPanel
 from server.hmi.plots import PlotsPanel
 from server.hmi.recipes import RecipesPanel
+from server.hmi.runs import RunsPanel
 from server.hmi.scene import SceneView, default_camera
 from server.hmi.session import Session
 from server.hmi.status_bar import StatusBar
@@ -66,15 +69,21 @@ class ClientUi:
             self.recipes = RecipesPanel(self.ctx, gui)
         with tabs.add_tab("Drives", viser.Icon.ENGINE):
             self.drives = DrivesPanel(self.ctx, gui)
+        with tabs.add_tab("IO", viser.Icon.TOGGLE_RIGHT):
+            self.io = IoPanel(self.ctx, gui)
         with tabs.add_tab("Plots", viser.Icon.CHART_LINE):
             self.plots = PlotsPanel(self.ctx, gui)
+        with tabs.add_tab("Runs", viser.Icon.HISTORY):
+            self.runs = RunsPanel(self.ctx, gui)
+        panels.append(self.runs)
+        panels += add_history_tabs(self.ctx, gui, tabs)  # Alarms, Audit
         with tabs.add_tab("Login", viser.Icon.USER):
             self.login = LoginPanel(self.ctx, gui)
             self.users = UsersPanel(self.ctx, gui)
         with tabs.add_tab("Help", viser.Icon.HELP):
             gui.add_markdown(static_text("help.md", "Help page missing (hmi_static/help.md)."))
         panels += [self.jog, self.teach, self.recipes, self.drives, self.plots, self.login,
-                   self.users]
+                   self.users, self.io]
         guard_inputs(self.ctx, gui)
         self.panels = panels
         self.session.listeners.append(self.refresh_role)

@@ -64,12 +64,27 @@ def place_walls(place: Place) -> trimesh.Trimesh:
     return _concat(parts)
 
 
+TABLE_THICKNESS = 0.04
+"""Thickness of a station's table top [m]."""
+
+
+TABLE_DEPTH = 0.28
+"""Depth of a station's table top below the station's top opening [m]: a part standing on it
+is where the example recipes' gripper takes it and puts it down (the TCP 150 mm below the
+opening, the part reaching 130 mm below the TCP)."""
+
+
+def table_top_y(place: Place) -> float:
+    """Height of the upper face of a station's table top in MCS [m] (parts stand on it)."""
+    return max(place.y[1] - TABLE_DEPTH, place.y[0] + TABLE_THICKNESS)
+
+
 def station_table(place: Place) -> trimesh.Trimesh:
-    """Load/unload station: a table top at mid height with a fixture, in MCS."""
-    (x0, x1), (y0, y1), (z0, z1) = place.x, place.y, place.z
+    """Load/unload station: a table top (:func:`table_top_y`) on four legs, in MCS."""
+    (x0, x1), (z0, z1), y0 = place.x, place.z, place.y[0]
     cx, cz = 0.5 * (x0 + x1), 0.5 * (z0 + z1)
-    top = y0 + 0.45 * (y1 - y0)
-    parts = [box((x1 - x0 - 0.1, 0.04, z1 - z0 - 0.1), (cx, top, cz))]
+    top = table_top_y(place) - TABLE_THICKNESS / 2
+    parts = [box((x1 - x0 - 0.1, TABLE_THICKNESS, z1 - z0 - 0.1), (cx, top, cz))]
     for sx in (x0 + 0.1, x1 - 0.1):
         for sz in (z0 + 0.1, z1 - 0.1):
             parts.append(box((0.05, top - y0, 0.05), (sx, y0 + (top - y0) / 2, sz)))
@@ -124,6 +139,27 @@ def spray_jets(place: Place, length: float = 0.45) -> trimesh.Trimesh | None:
         cone.apply_translation((0.0, 0.0, length + 0.08))
         parts.append(_oriented(cone, direction, pos))
     return _concat(parts) if parts else None
+
+
+def air_jets(place: Place, length: float = 0.6) -> trimesh.Trimesh | None:
+    """Blow-off air of a chamber's nozzles: slim, long cones (shown while the air is on), MCS."""
+    parts = []
+    for pos, direction in nozzle_positions(place):
+        cone = trimesh.creation.cone(radius=0.05, height=length, sections=8)
+        cone.apply_transform(trimesh.transformations.rotation_matrix(math.pi, [1, 0, 0]))
+        cone.apply_translation((0.0, 0.0, length + 0.08))
+        parts.append(_oriented(cone, direction, pos))
+    return _concat(parts) if parts else None
+
+
+def chamber_volume(place: Place, height: float = 1.0) -> trimesh.Trimesh:
+    """The inside of a chamber from its floor up to ``height`` (fraction of its depth), in
+    MCS: drawn tinted while its dryer heats (whole depth) or its ultrasonic bath runs."""
+    (x0, x1), (y0, y1), (z0, z1) = place.x, place.y, place.z
+    inner = 2.0 * WALL
+    h = (y1 - y0 - inner) * height
+    return box((x1 - x0 - 2 * inner, h, z1 - z0 - 2 * inner),
+               (0.5 * (x0 + x1), y0 + inner + h / 2, 0.5 * (z0 + z1)))
 
 
 def barrier(cell: Cell, slot: tuple[float, float] = (-1.6, -1.0)) -> trimesh.Trimesh:

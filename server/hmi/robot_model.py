@@ -2,7 +2,7 @@
 
 The SM moves in the vertical plane ``z = d1`` across the belt. Its link joints come from the
 partial sums of eq. (5); the parallel wrist (PM) is mounted on the SM end frame ``eS`` so that
-its platform centre is the wrist centre ``O_eS`` (DESIGN.md section 2). Nothing here talks to
+its platform centre is the wrist centre ``O_eS`` (docs/architecture.md). Nothing here talks to
 the cell: it turns a joint vector (and, when known, the measured X) into transforms.
 """
 

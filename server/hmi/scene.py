@@ -14,7 +14,11 @@ and its main thread waits for every frame: a held jog button's release waits beh
 - every robot part hangs below the carriage node, so a belt-axis jog moves one node per state
   publication (viser only sends the poses that changed);
 - the TCP trail grows in chunks (:data:`TRAIL_CHUNK`): a state publication re-sends only the
-  chunk being drawn, not the whole trail.
+  chunk being drawn, not the whole trail;
+- the part carried hangs below the platform (it moves with the robot), a part set down is
+  one node moved to its station only when its place changes (:mod:`server.hmi.part`), and a
+  chamber's media (:data:`MEDIA`) are hidden nodes shown while their output is on: a hidden
+  node costs the browser nothing, and viser sends only a change of visibility.
 """
 
 from __future__ import annotations
@@ -32,11 +36,12 @@ import numpy as np
 import trimesh
 import viser
 
-from agebot_core.frames import Cell, x_to_mcs
+from agebot_core.frames import Cell, Place, x_to_mcs
 from agebot_core.kinematics import forward_kinematics, tcp_pose
 from agebot_core.params import RobotParams
 from agebot_core.units import joints_from_display, x_from_display
 from server.hmi import meshes
+from server.hmi.part import PART_COLOR, PartView
 from server.hmi.robot_model import (
     RobotPose,
     along_belt,
@@ -176,13 +181,49 @@ def _static(scene: viser.SceneApi, name: str, parts: Sequence[Part], visible: bo
                          receive_shadow=False, position=pose[:3, 3], wxyz=wxyz(pose[:3, :3]))
 
 
+MEDIA = ("spray", "rinse", "air", "dryer", "ultrasonic")
+"""A chamber's outputs drawn while on (``<medium>.<chamber>`` in the state's ``io``)."""
+
+
+def media_parts(place: Place) -> dict[str, list[Part]]:
+    """What each medium of a chamber looks like while on (:data:`MEDIA`; a chamber without
+    nozzles has no jets): translucent, so that the part inside stays visible."""
+    out: dict[str, list[Part]] = {}
+    jets = meshes.spray_jets(place)
+    if jets is not None:
+        out["spray"] = [(jets, (235, 248, 255), 0.55)]
+        out["rinse"] = [(jets.copy(), (110, 190, 255), 0.5)]
+    air = meshes.air_jets(place)
+    if air is not None:
+        out["air"] = [(air, (250, 250, 250), 0.35)]
+    out["dryer"] = [(meshes.chamber_volume(place), (255, 140, 40), 0.18)]
+    out["ultrasonic"] = [(meshes.chamber_volume(place, 0.3), (120, 200, 255), 0.3)]
+    return out
+
+
+def media_on(program_chamber: str | None, program_spray: Any,
+             io: Mapping[str, Any] | None) -> set[tuple[str, str]]:
+    """``(medium, chamber)`` pairs on: the ``io`` outputs that are on, and the spray of the
+    chamber a running recipe is in while its ``spray`` field is on (bool, or a mapping of
+    valve states)."""
+    on = {(name.partition(".")[0], name.partition(".")[2]) for name, value in
+          dict(io or {}).items() if value is True and name.partition(".")[0] in MEDIA}
+    spray = (any(bool(v) for v in program_spray.values()) if isinstance(program_spray, Mapping)
+             else bool(program_spray))
+    if spray and program_chamber:
+        on.add(("spray", program_chamber))
+    return on
+
+
 class CellView:
-    """Static line geometry, PCS frames and the chambers' live state (spray, time inside)."""
+    """Static line geometry, PCS frames and the chambers' live state (spray, rinse, air,
+    dryer, ultrasonic; time inside)."""
 
     def __init__(self, scene: viser.SceneApi, cell: Cell) -> None:
         self.cell = cell
-        self._spray: dict[str, viser.GlbHandle] = {}
+        self._media: dict[tuple[str, str], viser.GlbHandle] = {}
         self._labels: dict[str, viser.LabelHandle] = {}
+        self._texts: dict[str, str] = {}
         self._active: str | None = None
         self._entered_t = 0.0
         fl = meshes.floor(cell)
@@ -195,10 +236,10 @@ class CellView:
             noz = meshes.nozzles(place)
             if noz is not None:
                 parts.append((noz, meshes.DARK, None))
-            jets = meshes.spray_jets(place)
-            if jets is not None:
-                self._spray[name] = _static(scene, f"/cell/{name}/spray",
-                                            [(jets, (235, 248, 255), 0.55)], visible=False)
+            if place.kind == "chamber":
+                for medium, look in media_parts(place).items():
+                    self._media[(medium, name)] = _static(scene, f"/cell/{name}/{medium}", look,
+                                                          visible=False)
             top = place.top_centre
             self._labels[name] = scene.add_label(
                 f"/cell/{name}/label", f"{name} ({place.kind})",
@@ -223,28 +264,35 @@ class CellView:
                             font_screen_scale=0.7)
         _static(scene, "/cell/static", parts)
 
-    def update_program(self, t: float, chamber: str | None, spray: Any) -> None:
-        """Show the spray of the active chamber and the time spent in it.
+    def update_program(self, t: float, chamber: str | None, spray: Any,
+                       io: Mapping[str, Any] | None = None) -> None:
+        """Show the media that are on, and the time spent in the active chamber.
 
         Args:
             t: state time [s].
             chamber: name of the chamber the running recipe is in, or None.
             spray: the program's ``spray`` field (bool, or a mapping of valve states).
+            io: the state's ``io`` field (signal name -> state), None without a line model.
         """
         if chamber != self._active:
-            if self._active in self._labels:
-                pl = self.cell.places[self._active]
-                self._labels[self._active].text = f"{self._active} ({pl.kind})"
             self._active = chamber
             self._entered_t = t
-        on = bool(any(bool(v) for v in spray.values()) if isinstance(spray, Mapping) else spray)
-        for name, handle in self._spray.items():
-            handle.visible = on and name == chamber
-        if chamber in self._labels:
-            pl = self.cell.places[chamber]
-            state = "spray on" if on else "spray off"
-            self._labels[chamber].text = (f"{chamber} ({pl.kind}): {state}, "
-                                          f"{max(0.0, t - self._entered_t):.0f} s inside")
+        on = media_on(chamber, spray, io)
+        for key, handle in self._media.items():
+            handle.visible = key in on  # viser sends only a change
+        for name, label in self._labels.items():
+            place = self.cell.places[name]
+            media = [m for m in MEDIA if (m, name) in on]
+            text = f"{name} ({place.kind})"
+            if name == chamber:
+                text += (f": {'spray on' if ('spray', name) in on else 'spray off'}, "
+                         f"{max(0.0, t - self._entered_t):.0f} s inside")
+                media = [m for m in media if m != "spray"]
+            if media:
+                text += f" | {', '.join(media)} on"
+            if self._texts.get(name) != text:
+                self._texts[name] = text
+                label.text = text
 
 
 class RobotView:
@@ -291,8 +339,9 @@ class RobotView:
                               col(meshes.ROBOT_COLOR), opacity)
         _mesh(scene, f"{root}/platform/gripper", meshes.gripper(GRIPPER_LENGTH),
               col(meshes.DARK), opacity)
-        _mesh(scene, f"{root}/platform/part", meshes.part(), col((120, 125, 135)), opacity,
-              position=(0.0, 0.0, GRIPPER_LENGTH - 0.03))
+        self.part = _mesh(scene, f"{root}/platform/part", meshes.part(), col(PART_COLOR),
+                          opacity, position=(0.0, 0.0, GRIPPER_LENGTH - 0.03))
+        """The part carried (shown while the line has it in the gripper, :mod:`part`)."""
         self.tcp = _static(scene, f"{root}/tcp", axes_parts(0.12, 0.006))
         self._b_local = np.array(base)
 
@@ -511,6 +560,7 @@ class SceneView:
         self.robot = RobotView(scene, p)
         self.paths = PathView(scene)
         self.points = PointsView(scene, p, cell)
+        self.part = PartView(scene, cell, self.robot.part)
         self.updates = 0
         """Number of state publications the scene was posed from."""
         self._pose: RobotPose | None = None
@@ -543,7 +593,8 @@ class SceneView:
                 self.paths.add_trail(pose.tcp[:3, 3], (program.get("motion_id"),
                                                        program.get("recipe")))
             self.cells.update_program(float(t or 0.0), program.get("chamber"),
-                                      program.get("spray", False))
+                                      program.get("spray", False), state.get("io"))
+            self.part.update(state.get("line"))
         now = time.monotonic()
         if now - self._last_trail_flush > 0.25:
             self._last_trail_flush = now

@@ -1,4 +1,5 @@
-"""Status bar: mode, state, E-stop, enable, override, control holder, alarms; E-STOP button."""
+"""Status bar: mode, state, E-stop, enable, override, control holder, the line's cycles and
+parts per hour, alarms; E-STOP button."""
 
 from __future__ import annotations
 
@@ -14,6 +15,25 @@ STATE_COLORS = {
     "disabled": "grey", "standby": "green", "moving": "blue", "stopping": "orange",
     "error_stop": "red", "estop": "red",
 }
+
+
+PART_TEXT = {"none": "no part", "load": "part on the load station",
+             "gripper": "part in the gripper", "unload": "part on the unload station"}
+
+
+def line_html(line: Any) -> str:
+    """The line's counters: cycles done, parts per hour (``-`` before the first cycle) and
+    where the part is; ``data-*`` carry the raw values."""
+    if not isinstance(line, dict):
+        return '<div class="ag-cycle" data-cycles="">line: no line model</div>'
+    cycles = line.get("cycles")
+    pph = line.get("parts_per_hour")
+    part = str(line.get("part", ""))
+    count = str(int(cycles)) if isinstance(cycles, int | float) else "-"
+    rate = fmt(pph, 1) if isinstance(pph, int | float) else "-"
+    return (f'<div class="ag-cycle" data-cycles="{count}" data-pph="{rate}" '
+            f'data-part="{esc(part)}">line: <b>{count}</b> cycles | <b>{rate}</b> parts/h | '
+            f'{esc(PART_TEXT.get(part, part or "-"))}</div>')
 
 
 def status_html(state: dict[str, Any] | None, link_error: str, session_text: str,
@@ -57,7 +77,8 @@ def status_html(state: dict[str, Any] | None, link_error: str, session_text: str
             f'data-estop="{str(estop).lower()}" data-enabled="{str(enabled).lower()}" '
             f'data-holder="{esc(holder or "")}" data-alarms="{len(alarms)}">'
             f'{"".join(parts)}<div class="ag-line">control: <b>{esc(who)}</b> | you: '
-            f'{esc(session_text)} | program: {esc(prog_text)}</div>{alarm_html}</div>')
+            f'{esc(session_text)} | program: {esc(prog_text)}</div>'
+            f'{line_html(state.get("line"))}{alarm_html}</div>')
 
 
 def _clock(t: Any) -> str:

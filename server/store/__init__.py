@@ -1,4 +1,4 @@
-"""SQLite store of the cell (points, PCS frames, recipes, runs, audit log, users).
+"""SQLite store of the cell (points, PCS frames, recipes, runs, audit log, users, alarms).
 
 See :mod:`server.store.db` for the storage guarantees (WAL, ``synchronous=FULL``, one transaction
 per write, versioned schema) and the thread-safety model (one connection behind a lock).
@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from server.store.db import (
     AUDIT_ACTIONS,
+    CELL_ACK,
     DB_FILENAME,
     FINAL_OUTCOMES,
     FRAMES,
@@ -17,6 +18,7 @@ from server.store.db import (
     POINT_UNITS,
     ROLES,
     SCHEMA_VERSION,
+    AlarmRecord,
     AuditEntry,
     Frame,
     Outcome,
@@ -35,6 +37,7 @@ from server.store.db import (
 
 __all__ = [
     "AUDIT_ACTIONS",
+    "CELL_ACK",
     "DB_FILENAME",
     "FINAL_OUTCOMES",
     "FRAMES",
@@ -44,6 +47,7 @@ __all__ = [
     "POINT_UNITS",
     "ROLES",
     "SCHEMA_VERSION",
+    "AlarmRecord",
     "AuditEntry",
     "Frame",
     "Outcome",

@@ -1,4 +1,5 @@
-"""SQLite store of the cell: taught points, PCS frames, recipes, runs, audit log and users.
+"""SQLite store of the cell: taught points, PCS frames, recipes, runs, audit log, users and the
+alarm history.
 
 One file, ``<data_dir>/agebot.sqlite3``, on the standard library's :mod:`sqlite3`:
 
@@ -73,10 +74,15 @@ MAX_RECIPE_BYTES = 1 << 20
 """Largest recipe text accepted [bytes, UTF-8]."""
 MAX_PASSWORD_CHARS = 1024
 MAX_WHO_CHARS = 128
+ALARM_CODE_PATTERN = "[a-z][a-z0-9_]{0,63}"
+MAX_ALARM_TEXT_CHARS = 2000
+CELL_ACK = "cell"
+"""``acknowledged_by`` of an alarm that the cell cleared itself (not a user's reset)."""
 
 _NAME_RE = re.compile(NAME_PATTERN)
 _ACTION_RE = re.compile(ACTION_PATTERN)
 _SHA_RE = re.compile("[0-9a-f]{64}")
+_ALARM_CODE_RE = re.compile(ALARM_CODE_PATTERN)
 
 # scrypt cost: n = 2^14, r = 8 takes ~16 MiB and some 50 ms per hash, the usual interactive setting.
 _SCRYPT_N, _SCRYPT_R, _SCRYPT_P, _SCRYPT_LEN = 1 << 14, 8, 1, 32
@@ -188,7 +194,24 @@ _V3 = _sql(
 )
 """v3: the admin role; recipe versions that are the project's examples."""
 
-MIGRATIONS: tuple[Migration, ...] = (_V1, _V2, _V3)
+_V4 = _sql(
+    """CREATE TABLE alarms (
+        id INTEGER PRIMARY KEY AUTOINCREMENT,
+        code TEXT NOT NULL,
+        text TEXT NOT NULL,
+        axis TEXT,
+        raised_unix_s REAL NOT NULL,
+        acknowledged_unix_s REAL,
+        acknowledged_by TEXT,
+        cleared_unix_s REAL,
+        CHECK ((acknowledged_unix_s IS NULL) = (acknowledged_by IS NULL))
+    )""",
+    "CREATE INDEX alarms_raised ON alarms (raised_unix_s)",
+    "CREATE INDEX alarms_open ON alarms (cleared_unix_s) WHERE cleared_unix_s IS NULL",
+)
+"""v4: alarm history (raised, acknowledged by whom, cleared)."""
+
+MIGRATIONS: tuple[Migration, ...] = (_V1, _V2, _V3, _V4)
 """Migration ``i`` takes the schema from version ``i`` to ``i + 1``."""
 SCHEMA_VERSION = len(MIGRATIONS)
 
@@ -347,6 +370,28 @@ class AuditEntry:
 
 
 @dataclass(frozen=True)
+class AlarmRecord:
+    """One alarm of the cell's history: raised, then acknowledged and cleared by a reset."""
+
+    id: int
+    code: str
+    text: str
+    axis: str | None
+    """The axis the alarm is about (``d1`` .. ``l3``), or None for the cell."""
+    raised_unix_s: float
+    acknowledged_unix_s: float | None
+    """None while the alarm is active."""
+    acknowledged_by: str | None
+    """The user (or client) whose reset acknowledged it, ``cell`` when the cell cleared it."""
+    cleared_unix_s: float | None
+    """None while the alarm is active."""
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready dict."""
+        return asdict(self)
+
+
+@dataclass(frozen=True)
 class User:
     """A user of the cell (never carries the password hash)."""
 
@@ -431,6 +476,10 @@ def _check_password(value: Any) -> str:
         # The password itself never goes into a message.
         raise StoreError(f"password must be a string of 1..{MAX_PASSWORD_CHARS} characters")
     return value
+
+
+def _float_or_none(value: Any) -> float | None:
+    return None if value is None else float(value)
 
 
 def _check_role(value: Any) -> Role:
@@ -1014,6 +1063,69 @@ class Store:
             sql += " WHERE " + " AND ".join(where)
         rows = self._query(sql + " ORDER BY id DESC LIMIT ?", [*params, limit])
         return [AuditEntry(int(r[0]), float(r[1]), r[2], r[3], json.loads(r[4])) for r in rows]
+
+    # -- alarm history -----------------------------------------------------------------------
+
+    def record_alarm(self, code: str, text: str, axis: str | None = None, *,
+                     raised_unix_s: float | None = None) -> int:
+        """Append a raised alarm to the history; returns its id.
+
+        Args:
+            code: lowercase identifier, :data:`ALARM_CODE_PATTERN` (``drive_fault_overcurrent``).
+            text: the alarm's message, at most :data:`MAX_ALARM_TEXT_CHARS` characters.
+            axis: the axis it is about (``d1`` .. ``l3``), or None.
+            raised_unix_s: when it was raised [Unix s]; now by default.
+
+        Raises:
+            StoreError: naming the bad field and value; nothing is written.
+        """
+        if not isinstance(code, str) or _ALARM_CODE_RE.fullmatch(code) is None:
+            raise StoreError(f"code = {code!r} must match {ALARM_CODE_PATTERN}")
+        if not isinstance(text, str) or len(text) > MAX_ALARM_TEXT_CHARS:
+            raise StoreError(f"text = {text!r:.80} must be a string of at most "
+                             f"{MAX_ALARM_TEXT_CHARS} characters")
+        if axis is not None and axis not in AXIS_NAMES:
+            raise StoreError(f"axis = {axis!r} must be None or one of {', '.join(AXIS_NAMES)}")
+        raised = self._clock() if raised_unix_s is None else _check_number(
+            "raised_unix_s", raised_unix_s)
+        with self.transaction():
+            cur = self._execute("INSERT INTO alarms (code, text, axis, raised_unix_s) "
+                                "VALUES (?, ?, ?, ?)", (code, text, axis, raised))
+        assert cur.lastrowid is not None
+        return int(cur.lastrowid)
+
+    def acknowledge_alarms(self, by: str, *, at_unix_s: float | None = None) -> int:
+        """Every active alarm is acknowledged by ``by`` and cleared (a reset); returns how many.
+
+        Args:
+            by: the user or client whose reset it is, or :data:`CELL_ACK`.
+            at_unix_s: when [Unix s]; now by default.
+        """
+        if not isinstance(by, str) or not 1 <= len(by) <= MAX_WHO_CHARS:
+            raise StoreError(f"by = {by!r} must be a string of 1..{MAX_WHO_CHARS} characters")
+        at = self._clock() if at_unix_s is None else _check_number("at_unix_s", at_unix_s)
+        with self.transaction():
+            return self._execute("UPDATE alarms SET acknowledged_unix_s = ?, "
+                                 "acknowledged_by = ?, cleared_unix_s = ? "
+                                 "WHERE cleared_unix_s IS NULL", (at, by, at)).rowcount
+
+    def alarm_history(self, limit: int = 100, since: float | None = None) -> list[AlarmRecord]:
+        """Alarms, newest first.
+
+        Args:
+            limit: at most this many (1..100000).
+            since: only alarms raised at or after this time [Unix s].
+        """
+        limit = self._check_limit(limit)
+        sql = ("SELECT id, code, text, axis, raised_unix_s, acknowledged_unix_s, "
+               "acknowledged_by, cleared_unix_s FROM alarms")
+        params: list[Any] = []
+        if since is not None:
+            sql += " WHERE raised_unix_s >= ?"
+            params.append(_check_number("since", since))
+        rows = self._query(sql + " ORDER BY id DESC LIMIT ?", [*params, limit])
+        return [AlarmRecord(int(r[0]), r[1], r[2], r[3], float(r[4]), _float_or_none(r[5]),
+                            r[6], _float_or_none(r[7])) for r in rows]
 
     @staticmethod
     def _check_limit(limit: Any) -> int:

@@ -83,11 +83,10 @@ def url(hmi: HmiApp, robot: Any) -> Iterator[str]:
 
 
 LOAD_SENSITIVE = pytest.mark.xfail(
-    strict=False, reason="moves a real cell beside a software-rendered chromium: passed in the "
-    "session-2 fresh-clone run 2 and failed in run 3 on the same 2-core machine, where every "
-    "browser step took tens of seconds (the cell's "
-    "processes were seen to stall up to ~180 ms there, see docs/controller.md); the same HMI "
-    "logic is tested deterministically against a fake cell in test_hmi_fake.py")
+    strict=False, reason="moves a real cell beside a software-rendered chromium: on a loaded "
+    "2-core machine every browser step can take tens of seconds and the cell's processes stall "
+    "up to ~180 ms (docs/controller.md); the same HMI logic is tested deterministically "
+    "against a fake cell in test_hmi_fake.py")
 
 
 def _no_holder(robot: Any) -> bool:

@@ -356,7 +356,7 @@ def _inputs(ui: ClientUi) -> dict[str, tuple[Any, tuple[str, ...] | tuple[int, i
     j, t, r, d, s = ui.jog, ui.teach, ui.recipes, ui.drives, ui.status
     out: dict[str, tuple[Any, Any]] = {}
     for handle in (j.frame, j.pcs, j.mode, j.step_size, j.gizmo_mode, t.frame, t.pcs,
-                   t.selected, r.selected, d.axis, d.fault, ui.plots.window):
+                   t.selected, r.selected, d.axis, d.fault, ui.plots.window, ui.runs.pick):
         out[f"{type(handle).__name__}:{handle.label}:{id(handle)}"] = (
             handle, tuple(handle.options))
     for handle in (j.speed, t.speed, s.override):

@@ -58,6 +58,7 @@ from server.api.validate import (
 from server.bus import keys
 from server.bus.config import load_cell_config, load_robot_config
 from server.client import AgebotApiError
+from server.controller.line import Line
 from server.recipes.loader import load_recipe_located
 
 HOLDER = "fuzzer"
@@ -79,11 +80,12 @@ HUGE = "__HUGE__"
 LEASE_VERBS = frozenset({
     "enable", "disable", "reset", "override", "jog", "move", "drives/restart",
     "drives/inject_fault", "trace/record", "recipes/run", "recipes/pause", "recipes/resume",
-    "recipes/abort", "recipes/step"})
+    "recipes/abort", "recipes/step", "io/force", "io/release"})
 """Verbs that need the lease (docs/api.md): the fuzzer's token is put into most objects."""
 
 FIELDS: dict[str, tuple[str, ...]] = {
-    "state": (), "alarms": (), "estop": ("client",), "stop": ("client",),
+    "state": (), "alarms": (), "alarms/history": ("limit", "since"),
+    "audit/list": ("limit", "since"), "estop": ("client",), "stop": ("client",),
     "control/acquire": ("holder", "client", "lease"), "control/release": ("lease",),
     "control/renew": ("lease",), "control/status": (),
     "enable": (), "disable": (), "reset": (),
@@ -105,19 +107,23 @@ FIELDS: dict[str, tuple[str, ...]] = {
     "trace/record": ("on",), "trace/last": (),
     "recipes/list": (), "recipes/upload": ("text", "source", "client"),
     "recipes/check": ("text", "source"), "recipes/runs": ("limit",),
+    "recipes/trace": ("run", "points"),
     "recipes/preview": ("name",), "recipes/get": ("name",),
     "recipes/run": ("name", "step_mode", "wait", "timeout"),
     "recipes/pause": (), "recipes/resume": (), "recipes/abort": (), "recipes/step": (),
+    "io/list": (), "io/force": ("signal", "state"), "io/release": ("signal",),
 }
 """verb -> the payload fields its handler reads (``server/api/service.py``, ``recipes.py``)."""
 VERBS = sorted(FIELDS)
 
 SUCCESS_OK = frozenset({
-    "state", "alarms", "stop", "control/acquire", "control/renew", "control/status",
+    "state", "alarms", "alarms/history", "audit/list", "stop", "control/acquire",
+    "control/renew", "control/status",
     "override", "jog", "points/list", "points/get", "points/save", "points/delete",
     "points/rename", "frames/list", "kinematics/forward", "kinematics/inverse", "trace/last",
-    "recipes/list", "recipes/runs", "recipes/preview", "recipes/get", "recipes/resume",
-    "recipes/abort", "logout", "auth/whoami", "auth/verbs"})
+    "recipes/list", "recipes/runs", "recipes/trace", "recipes/preview", "recipes/get",
+    "recipes/resume",
+    "recipes/abort", "logout", "auth/whoami", "auth/verbs", "io/list"})
 """Verbs whose success with a fuzzed payload is documented and harmless at a standstill
 (``jog`` only as ``{"stop": true}``, the oracle skips every other accepted jog)."""
 ERROR_EXTRAS = {"recipes/upload": {"check"}, "recipes/check": {"check"},
@@ -136,6 +142,7 @@ STALL_ALARMS = frozenset({"drive_lost", "drive_fault_watchdog", "controller_over
 PARAMS, _ = load_robot_config(None)
 CELL = load_cell_config(None)
 PCS_NAMES = tuple(sorted(CELL.frames))
+SIGNALS = Line([n for n, pl in CELL.places.items() if pl.kind == "chamber"]).names
 
 
 # -- the cell ---------------------------------------------------------------------------------
@@ -305,9 +312,14 @@ GOOD: dict[str, st.SearchStrategy[Any]] = {
     "blend": st.one_of(st.floats(-10, 1000), numbers),
     "timeout": st.one_of(st.floats(-5, 0.2), numbers),
     "limit": st.one_of(st.integers(-5, 2000), numbers),
+    "run": st.one_of(st.integers(-5, 50), numbers), "points": st.one_of(st.integers(-5, 6000),
+                                                                         numbers),
+    "since": st.one_of(st.floats(-10, 2e9), numbers),
     "elbow": st.one_of(st.sampled_from((1, -1, 0, 2, 1.5)), numbers),
     "position": numbers,
-    "wait": st.booleans(), "stop": st.booleans(), "on": st.booleans(),
+    "wait": st.booleans(), "stop": st.booleans(), "on": st.booleans(), "state": st.booleans(),
+    "signal": st.sampled_from(("part_present", "gripper", "spray.washing", "chamber_ready",
+                               "laser", "", "GRIPPER")),
     "step_mode": st.booleans(),
     "fault": st.sampled_from((*FAULTS, "melt", "OVERCURRENT")),
     "name": names, "new_name": names, "holder": names, "client": names, "user": names,
@@ -410,6 +422,8 @@ ACTS: dict[str, Callable[[dict[str, Any], np.ndarray], bool]] = {
     "reset": lambda p, s: True,
     "move": _move_plans, "jog": _jog_acts,
     "trace/record": lambda p, s: flag(p, "on", default=True) in (True, False),
+    "io/force": lambda p, s: p.get("signal") in SIGNALS and isinstance(p.get("state"), bool),
+    "io/release": lambda p, s: p.get("signal") in SIGNALS,
     "drives/inject_fault": lambda p, s: bool(
         text(p, "axis", choices=AXIS_NAMES) and text(p, "fault", choices=FAULTS)
         and number(p, "value", default=0.0) is not None),

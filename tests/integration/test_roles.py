@@ -20,23 +20,23 @@ from server.client import AgebotApiError
 from server.roles import ROLES, role_at_least
 
 ROLE_OF_VERB = {
-    "viewer": ("state", "alarms", "estop", "stop", "control/status", "control/release",
-               "points/list", "points/get", "frames/list", "kinematics/forward",
+    "viewer": ("state", "alarms", "alarms/history", "estop", "stop", "control/status",
+               "control/release", "points/list", "points/get", "frames/list", "kinematics/forward",
                "kinematics/inverse", "motion/wait", "trace/last", "login", "logout",
                "auth/whoami", "auth/verbs", "recipes/list", "recipes/get", "recipes/runs",
-               "recipes/preview"),
+               "recipes/preview", "recipes/trace", "io/list"),
     "operator": ("control/acquire", "control/renew", "enable", "disable", "reset", "override",
                  "jog", "move", "trace/record", "drives/restart", "recipes/check",
                  "recipes/run", "recipes/pause", "recipes/resume", "recipes/abort",
                  "recipes/step"),
     "engineer": ("points/save", "points/delete", "points/rename", "drives/inject_fault",
-                 "recipes/upload"),
+                 "recipes/upload", "audit/list", "io/force", "io/release"),
     "admin": ("users/list", "users/add", "users/update", "users/remove"),
 }
 """The least role of each verb, as docs/api.md and docs/security.md give it."""
 LEASE_VERBS = {"enable", "disable", "reset", "override", "jog", "move", "trace/record",
-               "drives/restart", "drives/inject_fault", "recipes/run", "recipes/pause",
-               "recipes/resume", "recipes/abort", "recipes/step"}
+               "drives/restart", "drives/inject_fault", "io/force", "io/release", "recipes/run",
+               "recipes/pause", "recipes/resume", "recipes/abort", "recipes/step"}
 
 
 def validate(reply: dict, verb: str) -> None:
