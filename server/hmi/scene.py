@@ -10,9 +10,7 @@ and its main thread waits for every frame: a held jog button's release waits beh
 
 - the static line, with the MCS and PCS frames, is one unlit glTF node with its lighting
   baked into per-face colours (:func:`unlit_glb`): three draw calls and the cheapest fragment
-  shader, instead of some thirty lit meshes and frames of a thousand triangles each; only
-  the places' walls are translucent (the waterproof barrier is opaque: blending it cost most
-  of a software-rendered frame);
+  shader, instead of some thirty lit meshes and frames of a thousand triangles each;
 - every robot part hangs below the carriage node, so a belt-axis jog moves one node per state
   publication (viser only sends the poses that changed);
 - the TCP trail grows in chunks (:data:`TRAIL_CHUNK`): a state publication re-sends only the
@@ -248,9 +246,7 @@ class CellView:
                 position=(top[0], cell.free_above_y + 0.15, top[2]), anchor="bottom-center",
                 font_screen_scale=1.1)
         if cell.places:
-            # opaque, as on the line: blending this large surface costs a software renderer
-            # most of its frame, which the release of a held jog button waits behind
-            parts += [(meshes.barrier(cell), (120, 160, 190), None),
+            parts += [(meshes.barrier(cell), (120, 160, 190), 0.18),
                       (meshes.barrier_seals(cell), meshes.DARK, None)]
             zs = [v for pl in cell.places.values() for v in pl.z]
             scene.add_label("/cell/barrier_label", "waterproof barrier, sealed slot",
