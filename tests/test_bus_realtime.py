@@ -1,11 +1,15 @@
-"""The cell processes' allocator settings (server.bus.realtime)."""
+"""The cell processes' allocator settings and freeing (server.bus.realtime)."""
 
 from __future__ import annotations
 
 import subprocess
 import sys
+import threading
+import weakref
 
 import pytest
+
+from server.bus.realtime import Freer
 
 # Frees a 32 MB array (glibc would raise its mmap threshold to that), then allocates 160 MB in
 # 800 kB arrays with small objects between them and frees the arrays ("trimmed": then trims
@@ -101,3 +105,19 @@ def test_zenoh_threads_run_real_time_and_the_rest_of_the_process_does_not() -> N
     values = {w[0]: [int(v) for v in w[1:]] for w in lines if w[0] != "thread"}
     assert values["main"] == [0, -20], out  # back in CFS at nice -20
     assert values["later"] == [0] and values["worker"] == [0], out
+
+
+def test_the_freer_frees_what_it_is_given_in_its_own_thread() -> None:
+    class Item:
+        pass
+
+    items = [Item() for _ in range(3)]
+    refs = [weakref.ref(i) for i in items]
+    gone = threading.Event()
+    weakref.finalize(items[-1], gone.set)
+    freer = Freer()
+    freer.free(items)
+    del items
+    assert gone.wait(5.0)
+    freer.close()
+    assert all(r() is None for r in refs)

@@ -264,6 +264,22 @@ def test_pause_holds_on_the_path_and_resume_reaches_the_target() -> None:
     assert _path_error(_tcp(pos), line_path(X0, end)) <= 10e-6
 
 
+def test_the_blocks_that_ran_go_to_the_free_hook_once_at_rest() -> None:
+    freed: list[list[object]] = []
+    ip = Interpolator(P, DT, position=inverse_kinematics(X0), free=freed.append)
+    ip.load([Lin(tuple(X0 + np.array([0.1, 0.0, 0.0, 0, 0, 0, 0])), speed=0.5)])
+    ip.step()
+    ip.release()  # busy: nothing goes
+    assert freed == []
+    while ip.busy:
+        ip.step()
+    ip.release()
+    assert len(freed) == 1 and len(freed[0]) == 1  # the LIN's block, handed over
+    assert getattr(freed[0][0], "table", None) is not None
+    ip.release()  # nothing more to hand over
+    assert len(freed) == 1
+
+
 def test_estop_is_the_fastest_stop_in_limits_and_latches() -> None:
     end = X0 + np.array([0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0])
     ip = _start()

@@ -392,15 +392,28 @@ class PathTable:
         """Number of grid cells."""
         return int(self.x_coef.shape[0])
 
+    def __post_init__(self) -> None:
+        self.cycle_arrays  # noqa: B018  (built here, in the planning thread)
+
     def __getstate__(self) -> dict[str, object]:
-        """Pickled without the cached :attr:`cycle_arrays` (rebuilt on first use)."""
+        """Pickled without :attr:`cycle_arrays` (a second copy of the range minima)."""
         return {k: v for k, v in self.__dict__.items() if k != "cycle_arrays"}
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        """Unpickled with :attr:`cycle_arrays` rebuilt, in the thread that unpickles."""
+        self.__dict__.update(state)
+        self.cycle_arrays  # noqa: B018
 
     @cached_property
     def cycle_arrays(self) -> tuple[np.ndarray, ...]:
         """The table as the compiled feed cycle reads it (``_feed_cycle.feed_cycles``'s
         arguments after ``st, par``): U, B, the speed levels, the range minima of A and J
-        stacked per level (the top level last) and those of U."""
+        stacked per level (the top level last) and those of U.
+
+        Built with the table and when it is unpickled, never when a feed starts: stacking a
+        long block's tables takes tens of milliseconds (270 ms once in a loaded cell), which
+        the 2 kHz loop that starts the block cannot spare.
+        """
         mv = self.min_vel
         return (np.ascontiguousarray(self.vel_lim, dtype=float),
                 np.ascontiguousarray(self.brake, dtype=float),

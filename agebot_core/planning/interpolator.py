@@ -25,7 +25,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
 
@@ -521,13 +521,17 @@ class Interpolator:
     def __init__(self, params: RobotParams = DEFAULT_PARAMS, dt: float = 0.0005,
                  position: np.ndarray | Sequence[float] | None = None,
                  margins: FeedMargins = DEFAULT_MARGINS,
-                 tcp_velocity_limit: float | None = None) -> None:
+                 tcp_velocity_limit: float | None = None,
+                 free: Callable[[list[_Block]], None] | None = None) -> None:
         """Args:
             params: robot parameters and limits.
             dt: cycle time [s].
             position: start joints [m, rad]; the robot's home pose when None.
             margins: feed-rate margins.
             tcp_velocity_limit: TCP speed cap [m/s] for CP moves (manual mode: 0.25).
+            free: takes the blocks that ran or were dropped, to free them elsewhere (a long
+                CP block's tables take milliseconds to free: a 2 kHz loop hands them to a
+                thread of its own); None: they are freed in the calling thread.
         """
         if not (math.isfinite(dt) and dt > 0):
             raise PlanningError(f"dt = {dt!r} s must be > 0")
@@ -555,6 +559,7 @@ class Interpolator:
         self._brake_t = 0.0
         self._events: list[FiredEvent] = []
         self._retired: list[_Block] = []
+        self._free = free
         self._end_q = self.q.copy()
         self._count = 0
         self._jog_target: np.ndarray | None = None
@@ -895,13 +900,21 @@ class Interpolator:
             self._blocks.clear()
 
     def _release(self, at_rest: bool | None = None) -> None:
-        """Free the retired blocks from a command at rest (``at_rest`` None: when not busy).
+        """Free the retired blocks (through ``free``) from a command at rest (``at_rest``
+        None: when not busy).
 
         They are freed anyway once more than 64 piled up (a queue fed while it runs).
         """
         rest = not self.busy if at_rest is None else at_rest
         if self._retired and (rest or len(self._retired) > 64):
-            self._retired = []
+            retired, self._retired = self._retired, []
+            if self._free is not None:
+                self._free(retired)
+
+    def release(self) -> None:
+        """Free the blocks that ran, once at rest (nothing while busy): a caller calls it when
+        a motion ends, so that the next one starts without them."""
+        self._release()
 
     def _prepare(self, blocks: Sequence[_Block]) -> None:
         """Make the CP blocks' feed generators now, not in the cycle that starts them."""

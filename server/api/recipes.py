@@ -31,6 +31,7 @@ from agebot_core.params import RobotParams
 from agebot_core.planning import MotionProgram, compile_program
 from agebot_core.recipe import RecipeError
 from agebot_core.recipe.compiler import CompiledRecipe, compile_recipe
+from server.api.plan_transfer import PackedBlock, PlanFile, pack_blocks, read_plan, write_plan
 from server.api.service import EncodedJson
 from server.api.validate import ApiError, flag, number, text
 from server.bus.realtime import background_worker, release_free_memory
@@ -59,8 +60,8 @@ EXAMPLES_DIR = Path(__file__).resolve().parents[2] / "recipes"
 log = logging.getLogger(__name__)
 
 
-_KEPT_PLAN: dict[bytes, tuple[list[bytes], np.ndarray]] = {}
-"""In the worker process: the plan of the recipe checked last there (its blocks pickled, the
+_KEPT_PLAN: dict[bytes, tuple[list[PackedBlock], np.ndarray]] = {}
+"""In the worker process: the plan of the recipe checked last there (its blocks packed, the
 end joints), by :func:`_plan_key`. Running a recipe after its check plans the same program from
 the same joints: :func:`plan_in_worker` takes it from here instead (the degreasing example's
 plan is 10 s of CPU and 55 MB pickled)."""
@@ -72,18 +73,13 @@ def _plan_key(program: MotionProgram, start: np.ndarray, params: RobotParams) ->
     return hashlib.sha256(blob).digest()
 
 
-def _pickled(blocks: list[Any]) -> list[bytes]:
-    """Each block pickled on its own (see :func:`unpickle_blocks`)."""
-    return [pickle.dumps(b, protocol=pickle.HIGHEST_PROTOCOL) for b in blocks]
-
-
 def _plan_and_keep(program: MotionProgram, start: np.ndarray, params: RobotParams
                    ) -> tuple[list[Any], np.ndarray]:
     """``compile_program``, keeping the plan in :data:`_KEPT_PLAN` (before it is run)."""
     key = _plan_key(program, start, params)  # first: planning caches things on the program
     blocks, end = compile_program(program, start, params)
     _KEPT_PLAN.clear()
-    _KEPT_PLAN[key] = (_pickled(blocks), end.copy())
+    _KEPT_PLAN[key] = (pack_blocks(blocks), end.copy())
     return blocks, end
 
 
@@ -96,27 +92,14 @@ def check_in_worker(text: str, source: str, params: RobotParams, cell: Cell,
 
 
 def plan_in_worker(program: MotionProgram, start: np.ndarray, params: RobotParams
-                   ) -> tuple[list[bytes], np.ndarray]:
+                   ) -> PlanFile:
     """Plan a recipe's motion program from ``start`` (runs in the worker process), or take
-    the plan its check kept.
-
-    Returns each block pickled on its own (see :func:`unpickle_blocks`) and the end joints.
-    """
+    the plan its check kept; the plan goes to a file (:func:`read_plan` reads it)."""
     kept = _KEPT_PLAN.get(_plan_key(program, start, params))
     if kept is not None:
-        return kept
+        return write_plan(*kept)
     blocks, end = compile_program(program, start, params)
-    return _pickled(blocks), end
-
-
-def unpickle_blocks(chunks: list[bytes]) -> list[Any]:
-    """The blocks of :func:`plan_in_worker`, one at a time with a pause between them: a large
-    feed table takes tens of ms to unpickle, all under the GIL that the 2 kHz loop needs."""
-    blocks = []
-    for chunk in chunks:
-        blocks.append(pickle.loads(chunk))  # our own worker's output
-        time.sleep(0.002)
-    return blocks
+    return write_plan(pack_blocks(blocks), end)
 
 
 class RecipeService:
@@ -346,9 +329,9 @@ class RecipeService:
         # check: in this process it held the GIL that the 2 kHz loop needs, and the drives
         # missed setpoints just before the run started.
         start = ctl.planning_start()
-        chunks, end = self._pool.submit(plan_in_worker, program, start,
-                                        compiled.params).result(timeout=CHECK_TIMEOUT_S)
-        planned = (unpickle_blocks(chunks), end, start)
+        plan = self._pool.submit(plan_in_worker, program, start,
+                                 compiled.params).result(timeout=CHECK_TIMEOUT_S)
+        planned = (read_plan(plan), plan.end, start)
         # (recipe path, chamber, line in the recipe's text) of each item
         items = [(getattr(item, "path", ""), item.chamber, (lines or {}).get(item.path))
                  for item in compiled.items]

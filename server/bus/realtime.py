@@ -35,10 +35,12 @@ import contextlib
 import ctypes
 import gc
 import os
+import queue
 import struct
 import threading
 import time
 from collections.abc import Iterator
+from typing import Any
 
 
 def make_realtime(priority: int = 10, mode: str = "nice") -> str:
@@ -271,3 +273,35 @@ def quiet_gc() -> None:
     gc.collect()
     gc.freeze()
     gc.set_threshold(200_000, 50, 100)
+
+
+class Freer:
+    """Frees what a 2 kHz loop lets go of, in a thread of its own, one item at a time.
+
+    Dropping the last reference to a long CP block frees its feed tables, tens of MB of arrays
+    at once (5-20 ms, all under the GIL). Here the items go one by one, with a pause between
+    them in which the loop takes the GIL.
+    """
+
+    PAUSE_S = 0.002
+    """Pause between two items [s]."""
+
+    def __init__(self, name: str = "agebot-freer") -> None:
+        self._queue: queue.SimpleQueue[list[Any] | None] = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def free(self, items: list[Any]) -> None:
+        """Take ``items`` (the caller keeps no reference to them) and free them later."""
+        self._queue.put(items)
+
+    def _run(self) -> None:
+        while (items := self._queue.get()) is not None:
+            while items:
+                items.pop()
+                time.sleep(self.PAUSE_S)
+
+    def close(self) -> None:
+        """Free what is queued, then end the thread."""
+        self._queue.put(None)
+        self._thread.join(timeout=5.0)

@@ -52,7 +52,7 @@ from agebot_core.planning import Interpolator, InterpStatus, MotionProgram, comp
 from agebot_core.planning.interpolator import BATCH_MIN_CYCLES
 from agebot_core.units import joints_to_display, x_to_display
 from server.bus import codecs
-from server.bus.realtime import make_loop_thread_realtime
+from server.bus.realtime import Freer, make_loop_thread_realtime
 from server.controller.drive_link import DriveBus
 from server.controller.jog import Jog
 from server.controller.line import CHAMBER_OUTPUTS, Line, LineConfig
@@ -193,7 +193,8 @@ class Controller:
         self.robot_id = robot_id
         self._on_event = on_event or (lambda event: None)
         self.state = CellState.DISABLED
-        self.interp = Interpolator(params, DT, position=params.home)
+        self._freer = Freer()
+        self.interp = Interpolator(params, DT, position=params.home, free=self._freer.free)
         self.jog = Jog(params, DT)
         self._stop_requested = False
         self.observer = PMObserver(params, dt=DT)
@@ -272,6 +273,7 @@ class Controller:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
+        self._freer.close()
 
     def call(self, fn: Callable[[], Any], timeout: float = 5.0) -> Any:
         """Run ``fn`` inside the loop thread between two frames and return its result."""
@@ -883,6 +885,7 @@ class Controller:
                 self.outputs.update({k: "off" for k, v in self.outputs.items()
                                      if v == "on" and k in CHAMBER_OUTPUTS})
         self.program_info = {"kind": "idle"}
+        self.interp.release()  # its blocks go now, not when the next motion starts
         self.emit("motion_done" if outcome == "done" else "motion_ended",
                   **motion.result())
         motion.done.set()
