@@ -98,6 +98,10 @@ class Place:
         return (0.5 * (self.x[0] + self.x[1]), self.y[1], 0.5 * (self.z[0] + self.z[1]))
 
 
+MAX_JOG_MARGIN_MM = 100.0
+"""Largest ``supervision.jog_margin`` [mm] a cell config may set."""
+
+
 @dataclass(frozen=True)
 class Cell:
     """The line the robot serves: places, PCS frames and free space. SI units."""
@@ -110,6 +114,8 @@ class Cell:
     """Nothing stands above this height [m]."""
     barrier_y: float = 0.9
     """Height of the waterproof barrier plane over the chamber tops [m]."""
+    jog_margin: float = 0.01
+    """Closest approach of a jog to the cell [m] (``supervision.jog_margin``)."""
 
     def frame(self, name: str) -> Frame:
         """The PCS frame ``name``; raises ConfigError naming the known frames."""
@@ -122,7 +128,7 @@ class Cell:
     def with_frame(self, frame: Frame) -> Cell:
         """A copy with ``frame`` added or replaced."""
         return Cell(self.places, {**self.frames, frame.name: frame}, self.belt,
-                    self.free_above_y, self.barrier_y)
+                    self.free_above_y, self.barrier_y, self.jog_margin)
 
     @classmethod
     def from_config(cls, config: Mapping[str, Any]) -> Cell:
@@ -130,7 +136,8 @@ class Cell:
         if not isinstance(config, Mapping):
             raise ConfigError(f"cell config must be a mapping, got {type(config).__name__}")
         # ``line``: the simulated line's timing, read by the server (server/controller/line.py)
-        known = {"units", "belt", "free_above_y", "barrier", "places", "frames", "line"}
+        known = {"units", "belt", "free_above_y", "barrier", "places", "frames", "line",
+                 "supervision"}
         for key in config:
             if key not in known:
                 raise ConfigError(f"cell config: unknown key {key!r} (expected one of "
@@ -156,12 +163,17 @@ class Cell:
                                np.pi / 180.0)
             frames[name] = Frame(name, origin, rotation)
         belt = dict(config.get("belt", {}))
+        margin = dict(config.get("supervision", {})).get("jog_margin", 10.0)
+        if not isinstance(margin, int | float) or not 0.0 <= margin <= MAX_JOG_MARGIN_MM:
+            raise ConfigError(f"supervision.jog_margin = {margin!r} must be a number of mm in "
+                              f"0..{MAX_JOG_MARGIN_MM:.0f}")
         return cls(
             places=places,
             frames=frames,
             belt=(float(belt.get("z_min", 0.0)) / 1e3, float(belt.get("z_max", 6000.0)) / 1e3),
             free_above_y=float(config.get("free_above_y", 1000.0)) / 1e3,
             barrier_y=float(dict(config.get("barrier", {})).get("y", 900.0)) / 1e3,
+            jog_margin=float(margin) / 1e3,
         )
 
 

@@ -11,7 +11,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from cellproc import Cell
+from cellproc import CLEAR_POSE, Cell
 
 TARGETS = ([2500.0, 20.0, 70.0, 10.0, 63.6387, 63.6387, 63.6387],
            [600.0, -10.0, 100.0, -5.0, 63.6387, 63.6387, 63.6387])
@@ -35,6 +35,7 @@ def _rt_loop(seconds: float = 10.0) -> list[dict]:
             first: list[float] = []
             sub = robot.subscribe_state(lambda s: first.append(time.perf_counter())
                                         if abs(s["joint_velocities"][0]) > 1.0 else None)
+            robot.move_ptp(CLEAR_POSE, speed=0.5)  # d1 runs the belt clear of the walls
             t_press = time.perf_counter()
             with robot.jog("d1", 0.5):
                 time.sleep(0.4)

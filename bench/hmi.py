@@ -61,6 +61,10 @@ from typing import Any, NamedTuple
 import msgspec
 import zstandard
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from cellproc import CLEAR_POSE
+
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = [
     "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
@@ -512,6 +516,21 @@ def _presses(page: Any, robot: Any, rec: _Recorder, timing: _HmiTiming) -> dict[
     return row
 
 
+def _lift_clear_of_the_walls(robot: Any) -> None:
+    """Move to :data:`CLEAR_POSE` (d1 then jogs along the whole belt) and give control back;
+    from home a d1 jog halts at the load station's entry wall after 48 mm."""
+    robot.login(*USER)
+    robot.acquire()
+    try:
+        if robot.state()["state"] in ("estop", "error_stop"):
+            robot.reset()
+        if robot.state()["state"] == "disabled":
+            robot.enable()
+        robot.move_ptp(CLEAR_POSE, speed=0.5)
+    finally:
+        robot.release()
+
+
 def run() -> list[dict[str, Any]]:
     """The ``hmi_rate`` benchmark row."""
     from server.hmi.devcell import DevCell, DevHmi
@@ -527,6 +546,7 @@ def run() -> list[dict[str, Any]]:
         with DevCell(data, data / "serve.log") as cell, \
                 DevHmi(cell, data / "hmi.log", env=env) as hmi, \
                 cell.client("bench-observer") as robot:
+            _lift_clear_of_the_walls(robot)
             m = measure(hmi.url, robot, cell.endpoint, cell.robot_id, timing)
 
     def r(key: str) -> float:

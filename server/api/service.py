@@ -328,7 +328,9 @@ class ApiService:
             request = moves.jog_step_request(payload, frame, index, pcs_name, self.p)
             return self._run_move(request, holder)
         velocity = number(payload, "velocity", low=-1.0, high=1.0, unit="of the jog maximum")
-        result = self.ctl.call(lambda: self.ctl.cmd_jog(frame, index, velocity, pcs, holder))
+        reach = self.ctl.jog_reach(frame, index, velocity, pcs)  # here, not in the loop
+        result = self.ctl.call(lambda: self.ctl.cmd_jog(frame, index, velocity, pcs, holder,
+                                                        reach))
         return dict(result)
 
     def v_move(self, payload: dict[str, Any]) -> dict[str, Any]:

@@ -37,6 +37,8 @@ from typing import Any
 
 import numpy as np
 
+from agebot_core.checks.collision import CollisionModel
+from agebot_core.checks.jog_guard import JogReach, jog_reach
 from agebot_core.frames import Cell, Frame
 from agebot_core.kinematics import (
     PMObserver,
@@ -54,7 +56,7 @@ from agebot_core.units import joints_to_display, x_to_display
 from server.bus import codecs
 from server.bus.realtime import Freer, make_loop_thread_realtime
 from server.controller.drive_link import DriveBus
-from server.controller.jog import Jog
+from server.controller.jog import Jog, reach_horizon
 from server.controller.line import CHAMBER_OUTPUTS, Line, LineConfig
 from server.controller.line_io import LineIo
 from server.controller.trace import TraceRecorder
@@ -196,6 +198,8 @@ class Controller:
         self._freer = Freer()
         self.interp = Interpolator(params, DT, position=params.home, free=self._freer.free)
         self.jog = Jog(params, DT)
+        self.collision = CollisionModel.for_cell(cell, params)
+        """The robot's bodies against the cell's walls, for the jogs' reach."""
         self._stop_requested = False
         self.observer = PMObserver(params, dt=DT)
         self.override = 1.0
@@ -1030,8 +1034,21 @@ class Controller:
         self.interp.set_override(fraction)
         return {"override": fraction}
 
+    def jog_reach(self, frame: str, axis: int, velocity: float, pcs: Frame | None
+                  ) -> JogReach | None:
+        """How far a jog may go from the commanded joints before the robot comes within the
+        cell's margin of its walls (call outside the loop thread: a scan costs milliseconds);
+        None for a stop."""
+        if velocity == 0.0:
+            return None
+        speed_limit = self.p.manual_tcp_velocity * self.override
+        horizon = reach_horizon(self.p, frame, axis, velocity, speed_limit)
+        return jog_reach(self.collision, self.cmd.copy(), frame, axis, velocity, horizon,
+                         self.cell.jog_margin, pcs, self.elbow)
+
     def cmd_jog(self, frame: str, axis: int, velocity: float, pcs: Frame | None,
-                owner: str) -> dict[str, Any]:
+                owner: str, reach: JogReach | None) -> dict[str, Any]:
+        """Start or renew a jog; ``reach`` is :meth:`jog_reach`'s for it."""
         self._require_motion_ok("jog")
         if self.motion is not None and self.motion.kind != "jog":
             raise ControllerError(f"jog refused: motion {self.motion.motion_id} "
@@ -1046,7 +1063,7 @@ class Controller:
                                   f"{self._coordinate_name(self.jog.frame, self.jog.axis)} "
                                   "is still running (release it first)")
         self.jog.start(frame, axis, velocity, self.now, self.cmd, self.elbow, pcs,
-                       self.p.manual_tcp_velocity * self.override)
+                       self.p.manual_tcp_velocity * self.override, reach)
         return {"jogging": True, "motion_id": self.motion.motion_id if self.motion else None}
 
     @staticmethod
@@ -1218,6 +1235,7 @@ class Controller:
             "estop": self.state == CellState.ESTOP,
             "enabled": self.state in (CellState.STANDBY, CellState.MOVING, CellState.STOPPING),
             "program": program,
+            "jog_message": self.jog.message,
             "drives": drives,
             "alarms": [a.as_dict() for a in self.alarms],
             "deadline_misses": self.deadline_misses,

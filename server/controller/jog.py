@@ -7,6 +7,11 @@ PCS the coordinate is one of X in that frame; every cycle the new X goes through
 step is shortened so that no axis exceeds half its velocity limit (near a singularity the jog
 slows down). At a joint limit, the workspace border or a singular wrist the jog ends and says
 why; the controller then brings the axes to rest with the interpolator.
+
+The cell supervises every jog: with each start and renewal the controller gives the jog how
+far its coordinate may go before the robot comes within the cell's margin of a wall
+(:func:`agebot_core.checks.jog_guard.jog_reach`), and the jog brakes to stand before that, as
+before a joint's range end.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig
 
+from agebot_core.checks.jog_guard import JogReach
 from agebot_core.frames import Frame, x_from_mcs, x_to_mcs
 from agebot_core.kinematics import explain_ik, forward_kinematics, inverse_kinematics_codes
 from agebot_core.params import AXIS_NAMES, RobotParams
@@ -28,6 +34,30 @@ CART_ACC, CART_JERK = 1.0, 10.0
 """Cartesian jog ramp: [m/s^2, m/s^3] (angles use the same numbers in rad)."""
 
 
+REACH_HORIZON_S = 0.3
+"""A jog's reach looks this far ahead at its top speed [s], beyond its brake: renewals come
+every 0.1 s (the HMI's hold messages at 10 Hz) and a jog not renewed for 0.2 s ends."""
+
+
+def top_speed(p: RobotParams, frame: str, axis: int, speed_limit: float) -> float:
+    """The coordinate's speed at jog velocity 1.0 [m/s or rad/s]."""
+    if frame == "ACS":
+        return JOG_SPEED_FRACTION * float(p.max_velocity[axis])
+    return speed_limit if axis < 3 else CART_ROT_SPEED
+
+
+def reach_horizon(p: RobotParams, frame: str, axis: int, velocity: float,
+                  speed_limit: float) -> float:
+    """How far ahead a jog at ``velocity`` (-1..1) needs its reach [m or rad]: its travel in
+    :data:`REACH_HORIZON_S` and its brake from that speed."""
+    v = abs(velocity) * top_speed(p, frame, axis, speed_limit)
+    if frame == "ACS":
+        acc, jerk = 0.5 * float(p.max_acceleration[axis]), 0.5 * float(p.max_jerk[axis])
+    else:
+        acc, jerk = CART_ACC, CART_JERK
+    return v * REACH_HORIZON_S + v * v / (2.0 * acc) + v * acc / jerk
+
+
 class Jog:
     """One jog; :meth:`step` gives the next joint setpoint while :attr:`active`."""
 
@@ -36,7 +66,10 @@ class Jog:
         self.dt = dt
         self.active = False
         self.message: str | None = None
-        """Why the last jog ended early (limit, workspace), else None."""
+        """Why the last jog stopped early (limit, workspace, the cell), until a jog moves
+        again; else None."""
+        self.reach: JogReach | None = None
+        """How far the coordinate may go in the jog's direction (None: unsupervised)."""
         self.frame = "MCS"
         self.axis = 0
         self.pcs: Frame | None = None
@@ -52,11 +85,13 @@ class Jog:
         self.acceleration = np.zeros(7)
 
     def start(self, frame: str, axis: int, velocity: float, now: float, position: np.ndarray,
-              elbow: int, pcs: Frame | None, speed_limit: float) -> None:
+              elbow: int, pcs: Frame | None, speed_limit: float,
+              reach: JogReach | None = None) -> None:
         """Start (from rest) or renew a jog of coordinate ``axis`` at ``velocity`` (-1..1).
 
         Args:
             speed_limit: TCP speed at velocity 1.0 [m/s] (manual mode: 0.25 m/s).
+            reach: how far the coordinate may go in the direction of ``velocity``.
         """
         same = self.active and (frame, axis, pcs) == (self.frame, self.axis, self.pcs)
         if not same:
@@ -78,14 +113,10 @@ class Jog:
             else:
                 inp.max_velocity, inp.max_acceleration = [10.0], [CART_ACC]
                 inp.max_jerk = [CART_JERK]
-            self.message = None
             self.active = True
-        if frame == "ACS":
-            top = JOG_SPEED_FRACTION * float(self.p.max_velocity[axis])
-        else:
-            top = speed_limit if axis < 3 else CART_ROT_SPEED
-        self._target = velocity * top
+        self._target = velocity * top_speed(self.p, frame, axis, speed_limit)
         self._deadline = now + JOG_HOLD_S
+        self.reach = reach
 
     def halt(self) -> None:
         """Ramp down now (button released)."""
@@ -96,9 +127,10 @@ class Jog:
         inp = self._in
         held = now <= self._deadline
         target = self._target if held else 0.0
-        if self.frame == "ACS" and target != 0.0 and self._at_range_end(target):
-            self.message = f"jog stopped: {AXIS_NAMES[self.axis]} reached its range end"
+        if target != 0.0 and self._must_stand(target):
             self._target = target = 0.0
+        if target != 0.0:
+            self.message = None  # it moves (again): what stopped the last one is past
         inp.target_velocity = [target]
         inp.target_acceleration = [0.0]
         result = self._otg.update(inp, self._out)
@@ -136,15 +168,32 @@ class Jog:
             self.acceleration = np.zeros(7)
             self.active = False
 
-    def _at_range_end(self, target: float) -> bool:
-        """True when the joint must start braking now to stand inside its range."""
+    def _must_stand(self, target: float) -> bool:
+        """True when the jog must start braking now to stand inside the joint's range (ACS) and
+        before its reach; sets :attr:`message` when that ends the jog early."""
         v = float(self._in.current_velocity[0])
         a_max = float(self._in.max_acceleration[0])
         j_max = float(self._in.max_jerk[0])
-        brake = v * v / (2.0 * a_max) + abs(v) * (a_max / j_max + 2.0 * self.dt)
-        lo, hi = self.p.position_limits[self.axis]
-        q = float(self.position[self.axis])
-        return (target > 0 and q + brake >= hi) or (target < 0 and q - brake <= lo)
+        # still speeding up: the acceleration ramps down first, at a higher speed at its end
+        a_up = max(0.0, float(self._in.current_acceleration[0]) * (1.0 if v >= 0 else -1.0))
+        top = abs(v) + a_up * a_up / (2.0 * j_max)
+        brake = (top * a_up / j_max + top * top / (2.0 * a_max)
+                 + top * (a_max / j_max + 2.0 * self.dt))
+        if self.frame == "ACS":
+            c = float(self.position[self.axis])
+            lo, hi = self.p.position_limits[self.axis]
+            if (target > 0 and c + brake >= hi) or (target < 0 and c - brake <= lo):
+                self.message = f"jog stopped: {AXIS_NAMES[self.axis]} reached its range end"
+                return True
+        else:
+            c = float(self._x[self.axis])
+        r = self.reach
+        if r is None or not ((target > 0 and c + brake >= r.limit)
+                             or (target < 0 and c - brake <= r.limit)):
+            return False
+        if r.halt is not None:
+            self.message = r.halt
+        return True
 
     def _step_joint(self, speed: float, acceleration: float) -> None:
         self.position = self.position.copy()

@@ -469,6 +469,15 @@ class TargetGizmo:
             self.ghost.set_visible(False)
 
 
+def halt_html(state: dict[str, Any] | None) -> str:
+    """Why the last jog stopped early (a range end, the workspace, the cell's walls), if it
+    did."""
+    message = (state or {}).get("jog_message")
+    if not message:
+        return '<div class="ag-jog-halt" data-halted="false"></div>'
+    return f'<div class="ag-jog-halt" data-halted="true">{esc(str(message))}</div>'
+
+
 class JogPanel(Panel):
     """Frame selector, continuous/incremental jog buttons, speed, readout, target gizmo."""
 
@@ -488,6 +497,7 @@ class JogPanel(Panel):
                                     hint="Fraction of each axis' jog velocity")
         self.limit = gui.add_html('<div class="ag-limit">manual mode: TCP limited to 250 mm/s'
                                   "</div>")
+        self.halt = gui.add_html(halt_html(None))
         self.readout = gui.add_html(readout_html(None, "ACS", None, ctx))
         self.buttons: list[tuple[viser.GuiButtonHandle, viser.GuiButtonHandle]] = []
         for i in range(7):
@@ -580,6 +590,7 @@ class JogPanel(Panel):
         pcs = self.pcs.value if self.frame.value == "PCS" else None
         self.ctx.set(self.readout, "content", readout_html(state, self.frame.value, pcs,
                                                            self.ctx))
+        self.ctx.set(self.halt, "content", halt_html(state))
         self.gizmo.update(state)
         self.ctx.set(self.gizmo_text, "content", esc(self.gizmo.message))
         if state is not None:

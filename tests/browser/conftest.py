@@ -38,6 +38,47 @@ os.environ.setdefault("PLAYWRIGHT_SKIP_BROWSER_DOWNLOAD", "1")
 os.environ.setdefault("AGEBOT_HMI_HOLD_TIMEOUT_S", "2.5")
 
 
+ENGINEER = ("eng", "eng-secret-42")
+"""The engineer in the store of an :func:`engineer_cell`: (user, password)."""
+
+
+def engineer_cell(tmp_path_factory: pytest.TempPathFactory, name: str) -> Iterator[Any]:
+    """A real cell (``agebot serve --headless`` in a subprocess, seven drive processes, the
+    store) whose store holds :data:`ENGINEER`, added as an admin does on the host, for as long
+    as the caller iterates (``yield from`` in a fixture)."""
+    from cellproc import add_user
+
+    from server.hmi.devcell import DevCell
+
+    path = tmp_path_factory.mktemp(name)
+    add_user(path, ENGINEER[0], "engineer", ENGINEER[1])
+    cell = DevCell(path, path / "serve.log")
+    try:
+        cell.start()
+    except RuntimeError as exc:
+        pytest.fail(str(exc))
+    try:
+        yield cell
+    finally:
+        cell.stop()
+
+
+def engineer_client(cell: Any, name: str = "test-observer") -> Iterator[Any]:
+    """An API client of ``cell`` logged in as :data:`ENGINEER`, while the caller iterates."""
+    with cell.client(name) as robot:
+        robot.login(*ENGINEER)
+        yield robot
+
+
+def login_as_engineer(page: Any) -> None:
+    """Log ``page`` in as :data:`ENGINEER` in its Login tab."""
+    open_tab(page, "Login")
+    field(page, "User").fill(ENGINEER[0])
+    field(page, "Password").fill(ENGINEER[1])
+    click(page, "Log in")
+    page.wait_for_selector(".ag-login[data-role=engineer]")
+
+
 def running_hmi(endpoint: str, robot_id: str) -> Iterator[Any]:
     """The real HMI (:func:`server.hmi.app.start_hmi`) on a free port, against the cell at
     ``endpoint``, for as long as the caller iterates (``yield from`` in a fixture)."""

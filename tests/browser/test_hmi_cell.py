@@ -15,13 +15,15 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from cellproc import add_user
 from conftest import (
     HERE,
     choose,
     click,
     enable_in_hmi,
+    engineer_cell,
+    engineer_client,
     field,
+    login_as_engineer,
     open_tab,
     running_hmi,
     wait_for,
@@ -32,28 +34,12 @@ from server.hmi.app import HmiApp
 from server.hmi.devcell import DevCell
 from server.hmi.jog import HOLD_HZ
 
-ENGINEER = ("eng", "eng-secret-42")
 RECIPES = HERE / "recipes"
 
 
 @pytest.fixture(scope="module")
-def data_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    path = tmp_path_factory.mktemp("cell")
-    add_user(path, ENGINEER[0], "engineer", ENGINEER[1])  # as an admin does on the host
-    return path
-
-
-@pytest.fixture(scope="module")
-def cell(data_dir: Path) -> Iterator[DevCell]:
-    c = DevCell(data_dir, data_dir / "serve.log")
-    try:
-        c.start()
-    except RuntimeError as exc:
-        pytest.fail(str(exc))
-    try:
-        yield c
-    finally:
-        c.stop()
+def cell(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DevCell]:
+    yield from engineer_cell(tmp_path_factory, "cell")
 
 
 @pytest.fixture(scope="module")
@@ -65,9 +51,7 @@ def hmi(cell: DevCell) -> Iterator[HmiApp]:
 def robot(cell: DevCell) -> Iterator[Any]:
     """An API client that watches and cleans up between tests: the engineer's login (the
     cell has a user, so it is no local pendant)."""
-    with cell.client("test-observer") as r:
-        r.login(*ENGINEER)
-        yield r
+    yield from engineer_client(cell)
 
 
 @pytest.fixture
@@ -82,13 +66,6 @@ def url(hmi: HmiApp, robot: Any) -> Iterator[str]:
             robot.release()
 
 
-LOAD_SENSITIVE = pytest.mark.xfail(
-    strict=False, reason="moves a real cell beside a software-rendered chromium: on a loaded "
-    "2-core machine every browser step can take tens of seconds and the cell's processes stall "
-    "up to ~180 ms (docs/controller.md); the same HMI logic is tested deterministically "
-    "against a fake cell in test_hmi_fake.py")
-
-
 def _no_holder(robot: Any) -> bool:
     return not (robot.state().get("control") or {}).get("holder")
 
@@ -97,17 +74,9 @@ def _state(robot: Any) -> dict[str, Any]:
     return dict(robot.state())
 
 
-def _login(page: Any, user: str, password: str) -> None:
-    open_tab(page, "Login")
-    field(page, "User").fill(user)
-    field(page, "Password").fill(password)
-    click(page, "Log in")
-    page.wait_for_selector(".ag-login[data-role=engineer]")
-
-
 def _operate(page: Any, robot: Any) -> None:
     """Log in as engineer, take control, acknowledge alarms, enable; wait for standby."""
-    _login(page, *ENGINEER)
+    login_as_engineer(page)
     click(page, "Take control")
     page.wait_for_selector('.ag-status[data-holder]:not([data-holder=""])')
     _ready(page, robot)
@@ -213,8 +182,24 @@ def test_page_loads_renders_the_cell_and_a_viewer_cannot_jog(url: str, hmi: HmiA
     assert max(abs(a - b) for a, b in zip(state["joints"], before, strict=True)) < 0.05
 
 
-@LOAD_SENSITIVE
+def test_a_jog_towards_a_wall_halts_before_it_and_the_pendant_says_why(
+        url: str, robot: Any, hmi: HmiApp, open_page: Any) -> None:
+    # the drives' home: the platform passes 41 mm over the load station's entry wall
+    assert abs(_state(robot)["joints"][0] - 100.0) < 0.5
+    page = open_page(url)
+    _operate(page, robot)
+    _start_jog(page, robot, hmi, "d1 +")
+    halt = page.locator('.ag-jog-halt[data-halted="true"]')
+    halt.wait_for(timeout=20000)
+    assert halt.inner_text() == "jog halted 10 mm before load entry wall: platform"
+    _release(page, hmi)
+    wait_for(lambda: _standing(robot), timeout=5.0, what="the robot to stand")
+    assert _state(robot)["joints"][0] < 150.0  # 48 mm from home, not on through the wall
+
+
 def test_hold_to_run_and_estop(url: str, robot: Any, hmi: HmiApp, open_page: Any) -> None:
+    wait_for(lambda: _no_holder(robot), timeout=20.0, what="the last page to give control back")
+    _home(robot)  # clear of every wall: d1 runs the belt
     page = open_page(url)
     _operate(page, robot)
     # holding d1 + moves the belt axis; releasing stops it
@@ -250,7 +235,6 @@ def test_hold_to_run_and_estop(url: str, robot: Any, hmi: HmiApp, open_page: Any
              what="disabled after reset")
 
 
-@LOAD_SENSITIVE
 def test_closing_the_tab_mid_jog_stops_the_robot(url: str, robot: Any, hmi: HmiApp,
                                                  open_page: Any) -> None:
     page = open_page(url)
@@ -272,7 +256,7 @@ def _upload(page: Any, path: Path) -> None:
 def test_a_malformed_recipe_shows_its_line_and_changes_nothing(url: str, robot: Any,
                                                               open_page: Any) -> None:
     page = open_page(url)
-    _login(page, *ENGINEER)
+    login_as_engineer(page)
     open_tab(page, "Recipes")
     before = robot.list_recipes()
     _upload(page, RECIPES / "hmi-broken.yaml")
@@ -306,7 +290,6 @@ def _home(robot: Any) -> None:
         robot.release()
 
 
-@LOAD_SENSITIVE
 def test_a_good_recipe_runs_with_progress_shown(url: str, robot: Any, open_page: Any) -> None:
     _home(robot)
     page = open_page(url)
@@ -341,7 +324,7 @@ def test_a_good_recipe_runs_with_progress_shown(url: str, robot: Any, open_page:
 def test_a_point_taught_in_pcs_survives_a_restart(url: str, cell: DevCell, robot: Any,
                                                   hmi: HmiApp, open_page: Any) -> None:
     page = open_page(url)
-    _login(page, *ENGINEER)  # teaching needs the engineer role, not control
+    login_as_engineer(page)  # teaching needs the engineer role, not control
     open_tab(page, "Teach")
     field(page, "Point name").fill("wash_entry")
     choose(page, "Frame", "PCS")

@@ -13,28 +13,23 @@ from collections.abc import Iterator
 from typing import Any
 
 import pytest
-from cellproc import add_user
-from conftest import click, field, open_tab, running_hmi, wait_for
+from conftest import (
+    click,
+    engineer_cell,
+    engineer_client,
+    login_as_engineer,
+    open_tab,
+    running_hmi,
+    wait_for,
+)
 
 from server.hmi.app import HmiApp
 from server.hmi.devcell import DevCell
 
-ENGINEER = ("eng", "eng-secret-42")
-
 
 @pytest.fixture(scope="module")
 def cell(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DevCell]:
-    path = tmp_path_factory.mktemp("history-cell")
-    add_user(path, ENGINEER[0], "engineer", ENGINEER[1])  # as an admin does on the host
-    c = DevCell(path, path / "serve.log")
-    try:
-        c.start()
-    except RuntimeError as exc:
-        pytest.fail(str(exc))
-    try:
-        yield c
-    finally:
-        c.stop()
+    yield from engineer_cell(tmp_path_factory, "history-cell")
 
 
 @pytest.fixture(scope="module")
@@ -45,24 +40,14 @@ def hmi(cell: DevCell) -> Iterator[HmiApp]:
 @pytest.fixture(scope="module")
 def robot(cell: DevCell) -> Iterator[Any]:
     """An API client that watches: the engineer's login."""
-    with cell.client("test-observer") as r:
-        r.login(*ENGINEER)
-        yield r
-
-
-def _login(page: Any, user: str, password: str) -> None:
-    open_tab(page, "Login")
-    field(page, "User").fill(user)
-    field(page, "Password").fill(password)
-    click(page, "Log in")
-    page.wait_for_selector(".ag-login[data-role=engineer]")
+    yield from engineer_client(cell, "test-observer")
 
 
 def test_the_alarms_tab_shows_an_estop_acknowledged_by_who_reset(
         hmi: HmiApp, robot: Any, open_page: Any) -> None:
     url = f"http://127.0.0.1:{hmi.port}"
     page = open_page(url)
-    _login(page, *ENGINEER)
+    login_as_engineer(page)
     click(page, "Take control")
     page.wait_for_selector('.ag-status[data-holder]:not([data-holder=""])')
     try:

@@ -15,29 +15,25 @@ from collections.abc import Iterator
 from typing import Any
 
 import pytest
-from cellproc import add_user
-from conftest import choose, click, field, open_tab, running_hmi, wait_for
+from conftest import (
+    choose,
+    click,
+    engineer_cell,
+    engineer_client,
+    login_as_engineer,
+    open_tab,
+    running_hmi,
+    wait_for,
+)
 from forged_client import ForgedClient
 
 from server.hmi.app import HmiApp
 from server.hmi.devcell import DevCell
 
-ENGINEER = ("eng", "eng-secret-42")
-
 
 @pytest.fixture(scope="module")
 def cell(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DevCell]:
-    path = tmp_path_factory.mktemp("cell")
-    add_user(path, ENGINEER[0], "engineer", ENGINEER[1])  # as an admin does on the host
-    c = DevCell(path, path / "serve.log")
-    try:
-        c.start()
-    except RuntimeError as exc:
-        pytest.fail(str(exc))
-    try:
-        yield c
-    finally:
-        c.stop()
+    yield from engineer_cell(tmp_path_factory, "cell")
 
 
 @pytest.fixture(scope="module")
@@ -48,9 +44,7 @@ def hmi(cell: DevCell) -> Iterator[HmiApp]:
 @pytest.fixture(scope="module")
 def robot(cell: DevCell) -> Iterator[Any]:
     """An engineer's API client that watches the cell and releases what a test left forced."""
-    with cell.client("test-observer") as r:
-        r.login(*ENGINEER)
-        yield r
+    yield from engineer_client(cell, "test-observer")
 
 
 @pytest.fixture
@@ -83,11 +77,7 @@ def test_an_engineer_forces_a_signal_and_releases_it(url: str, robot: Any, hmi: 
     assert before["part_present"]["direction"] == "input"
     assert not any(s["forced"] for s in before.values())
     page = open_page(url)
-    open_tab(page, "Login")
-    field(page, "User").fill(ENGINEER[0])
-    field(page, "Password").fill(ENGINEER[1])
-    click(page, "Log in")
-    page.wait_for_selector(".ag-login[data-role=engineer]")
+    login_as_engineer(page)
     click(page, "Take control")
     page.wait_for_selector('.ag-status[data-holder]:not([data-holder=""])')
     open_tab(page, "IO")

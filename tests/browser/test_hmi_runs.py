@@ -12,15 +12,23 @@ from typing import Any
 
 import numpy as np
 import pytest
-from cellproc import add_user
-from conftest import HERE, choose, click, open_tab, running_hmi, session_of, wait_for
+from conftest import (
+    HERE,
+    choose,
+    click,
+    engineer_cell,
+    engineer_client,
+    open_tab,
+    running_hmi,
+    session_of,
+    wait_for,
+)
 
 from server.client import AgebotApiError
 from server.hmi.app import HmiApp
 from server.hmi.devcell import DevCell
 from server.hmi.runs import REPLAY_POINTS, run_label, run_trace
 
-ENGINEER = ("eng", "eng-secret-42")
 RECIPE = HERE / "recipes" / "hmi-short.yaml"
 HOME = (600.0, 0.0, 60.0, 30.0, 63.639, 63.639, 63.639)
 """hmi-short's home [mm, deg], clear of every wall."""
@@ -28,24 +36,12 @@ HOME = (600.0, 0.0, 60.0, 30.0, 63.639, 63.639, 63.639)
 
 @pytest.fixture(scope="module")
 def cell(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DevCell]:
-    path = tmp_path_factory.mktemp("runs")
-    add_user(path, ENGINEER[0], "engineer", ENGINEER[1])
-    c = DevCell(path, path / "serve.log")
-    try:
-        c.start()
-    except RuntimeError as exc:
-        pytest.fail(str(exc))
-    try:
-        yield c
-    finally:
-        c.stop()
+    yield from engineer_cell(tmp_path_factory, "runs")
 
 
 @pytest.fixture(scope="module")
 def robot(cell: DevCell) -> Iterator[Any]:
-    with cell.client("test-runs") as r:
-        r.login(*ENGINEER)
-        yield r
+    yield from engineer_client(cell, "test-runs")
 
 
 @pytest.fixture(scope="module")

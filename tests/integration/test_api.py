@@ -13,7 +13,7 @@ import time
 
 import jsonschema
 import pytest
-from cellproc import ROOT, Cell, wait_for
+from cellproc import CLEAR_POSE, ROOT, Cell, wait_for
 
 from server.api.schemas import SCHEMA_DIR, stale
 from server.bus import keys
@@ -169,6 +169,7 @@ def test_enable_jog_and_release_stop(robot: Agebot) -> None:
         robot.reset()
     if robot.state()["state"] == "disabled":
         validate(robot.enable(), "enable")
+    robot.move_ptp(CLEAR_POSE, speed=0.5)
     start = robot.state()["joints"][0]
     with robot.jog("d1", 1.0):
         time.sleep(0.6)
@@ -183,6 +184,7 @@ def test_enable_jog_and_release_stop(robot: Agebot) -> None:
 
 def test_unrenewed_jog_stops_within_200_ms_plus_stop_time(robot: Agebot) -> None:
     ready(robot)
+    robot.move_ptp(CLEAR_POSE, speed=0.5)
     robot.jog_renew("d1", 1.0)  # one message, never renewed
     t0 = time.monotonic()
     assert wait_for(lambda: robot.state()["state"] == "standby", 3.0)
@@ -245,6 +247,7 @@ while True:
 
 def test_script_that_dies_while_jogging_leaves_robot_stopped(cell: Cell, robot: Agebot) -> None:
     ready(robot)
+    robot.move_ptp(CLEAR_POSE, speed=0.5)
     robot.release()
     script = subprocess.Popen([sys.executable, "-c", SCRIPT, cell.endpoint, cell.robot_id],
                               cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,

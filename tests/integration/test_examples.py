@@ -52,11 +52,11 @@ def test_query_state(cell: Cell) -> None:
 def test_jog_axis(cell: Cell) -> None:
     out = run_example(cell, "jog_axis.py")
     moved = float(out.split("d1 moved ")[1].split(" mm")[0])
-    back = float(out.split("d1 moved back ")[1].split(" mm")[0])
-    assert moved > 50.0
-    assert back < -50.0
+    forward = float(out.split("d1 moved forward ")[1].split(" mm")[0])
+    assert moved < -50.0  # back towards the belt's start (home is d1 = 100 mm)
+    assert forward > 50.0
     # it ends near its start (the two holds last as long; their timing differs by some ms)
-    assert abs(moved + back) < 0.2 * moved
+    assert abs(moved + forward) < 0.2 * forward
 
 
 def test_teach_points_needs_an_engineer(cell: Cell) -> None:

@@ -1,0 +1,103 @@
+"""How far a jog may go before the robot comes too close to the cell (run-time supervision).
+
+A jog moves one coordinate (a joint in ACS, one of X in MCS or a PCS) along a straight line in
+that coordinate. :func:`jog_reach` samples that line ahead of the robot, a few millimetres of
+body motion apart, and finds the first sample where a body of the robot (a link, the tool, the
+part) comes closer to the cell (a place's wall, the barrier, the belt, the floor) than the
+margin. The jog must stand still before that sample: the controller brakes it there as it
+brakes at a joint's range end.
+
+Moving away is always allowed: a robot that already stands closer than the margin (halted
+there, or put there by hand) may jog wherever its clearance does not shrink further.
+
+The samples are at most :data:`SAMPLE_TRAVEL` of body motion apart, and a sample blocks when
+its clearance is under ``margin + SAMPLE_TRAVEL``: between two samples no body comes closer
+than the margin.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from agebot_core.checks.collision import CollisionModel
+from agebot_core.frames import Frame, x_from_mcs, x_to_mcs
+from agebot_core.kinematics import forward_kinematics, inverse_kinematics_codes
+
+JOG_MARGIN = 0.01
+"""Default closest approach of a jog to the cell [m]."""
+SAMPLE_TRAVEL = 0.002
+"""Most body motion between two samples of the line [m]."""
+ACS_STEP = (0.002, 0.001, 0.001, 0.002, 0.002, 0.002, 0.002)
+"""Sample step per joint [m or rad]: d1 and the actuators move the bodies by as much; a
+rotation of th1..th3 moves a point 2 m away 2 mm per mrad."""
+X_STEP = (0.002, 0.002, 0.002, 0.001, 0.005, 0.005, 0.005)
+"""Sample step per coordinate of X [m or rad]: the wrist's angles turn the tool and the part,
+within 0.4 m of the wrist centre."""
+
+
+@dataclass(frozen=True)
+class JogReach:
+    """How far a jog of one coordinate may go."""
+
+    limit: float
+    """The coordinate's value [m or rad] the jog must stand at or before (in its direction)."""
+    halt: str | None
+    """Why a jog stands at the limit (``"jog halted 10 mm before washing near wall: link L3
+    (O2-O3)"``); None: nothing blocks within the scanned horizon, the limit is the horizon."""
+
+
+def jog_reach(model: CollisionModel, theta: np.ndarray, frame: str, axis: int,
+              direction: float, horizon: float, margin: float = JOG_MARGIN,
+              pcs: Frame | None = None, elbow: int = 1) -> JogReach:
+    """The farthest value the jogged coordinate may reach from joints ``theta``.
+
+    Args:
+        model: the robot's bodies and the cell's obstacles.
+        theta: the commanded joints now [m, rad], shape (7,).
+        frame: ``"ACS"``, ``"MCS"`` or ``"PCS"`` (then ``pcs`` is the frame).
+        axis: the coordinate's index (0..6).
+        direction: the jog's sign (> 0: up the coordinate).
+        horizon: how far ahead to look [m or rad]; beyond it nothing is known, so the limit is
+            the horizon when nothing blocks before.
+        margin: closest approach allowed [m].
+        elbow: the elbow of a Cartesian jog's IK.
+
+    Returns:
+        The limit, with what blocks there.
+    """
+    sign = 1.0 if direction > 0 else -1.0
+    th0 = np.asarray(theta, dtype=float).reshape(7)
+    step = (ACS_STEP if frame == "ACS" else X_STEP)[axis]
+    n = max(1, math.ceil(horizon / step))
+    offsets = sign * step * np.arange(1, n + 1)
+    if frame == "ACS":
+        start = float(th0[axis])
+        samples = np.repeat(th0[None], n, axis=0)
+        samples[:, axis] += offsets
+        wrist = None
+        valid = n
+    else:
+        x0 = forward_kinematics(th0, model.params)
+        x_frame = x0 if pcs is None else x_from_mcs(x0, pcs)
+        start = float(x_frame[axis])
+        xs = np.repeat(x_frame[None], n, axis=0)
+        xs[:, axis] += offsets
+        x_mcs = xs if pcs is None else x_to_mcs(xs, pcs)
+        samples, status = inverse_kinematics_codes(x_mcs, model.params, elbow)
+        bad = np.flatnonzero(status != 0)
+        valid = int(bad[0]) if bad.size else n
+        samples, wrist = samples[:valid], x_mcs[:valid, 4:7]
+    here = float(model.min_clearance(th0[None])[0])
+    threshold = min(margin + SAMPLE_TRAVEL, here - 1e-6)
+    contacts = model.contacts(samples, wrist, threshold=threshold) if valid else []
+    if contacts:
+        first = min(contacts, key=lambda c: c.first_sample)
+        k = first.first_sample
+        limit = start + (float(offsets[k - 1]) if k > 0 else 0.0)
+        return JogReach(limit, f"jog halted {margin * 1e3:.0f} mm before "
+                        f"{first.obstacle.name}: {first.body}")
+    # past a pose the IK cannot reach the jog stops on its own, saying why
+    return JogReach(start + float(offsets[-1]), None)
