@@ -13,8 +13,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from cellproc import CLEAR_POSE, Cell
 
-TARGETS = ([2500.0, 20.0, 70.0, 10.0, 63.6387, 63.6387, 63.6387],
-           [600.0, -10.0, 100.0, -5.0, 63.6387, 63.6387, 63.6387])
+TARGETS = ([600.0, -10.0, 65.0, 25.0, 63.6387, 63.6387, 63.6387],
+           [2500.0, 20.0, 60.0, 30.0, 63.6387, 63.6387, 63.6387])
+"""PTP targets [mm, deg] high over the chambers: the moves from home to the first and between
+them clear every wall."""
 
 
 def _rt_loop(seconds: float = 10.0) -> list[dict]:

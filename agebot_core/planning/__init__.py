@@ -29,6 +29,7 @@ from agebot_core.planning.interpolator import (
     Setpoint,
     SetpointBatch,
     compile_program,
+    sample_blocks,
     sample_program,
 )
 from agebot_core.planning.paths import (
@@ -98,6 +99,7 @@ __all__ = [
     "plan_ptp_to",
     "plan_velocity",
     "resolve_target",
+    "sample_blocks",
     "sample_program",
     "simulate",
     "validate_nurbs",

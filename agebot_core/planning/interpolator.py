@@ -26,7 +26,7 @@ import itertools
 import math
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import IntEnum
 
 import numpy as np
@@ -1262,17 +1262,31 @@ class ProgramSamples:
     """(n,) InterpStatus per sample."""
 
 
-def sample_program(program: MotionProgram | Sequence[Segment], start: np.ndarray,
-                   p: RobotParams = DEFAULT_PARAMS, dt: float = 0.0005,
-                   max_time: float = 600.0, margins: FeedMargins = DEFAULT_MARGINS,
-                   tcp_velocity_limit: float | None = None) -> ProgramSamples:
-    """Run a program from ``start`` [m, rad] to its end, collecting every setpoint.
+def copy_blocks(blocks: Sequence[_Block]) -> list[_Block]:
+    """Planned blocks (``compile_program``'s) copied to run apart from the originals: a run
+    keeps its state on its blocks (feed generators, PTP trajectories, fly entries)."""
+    copies = {id(blk): replace(blk) for blk in blocks}
+    for blk in copies.values():
+        if isinstance(blk, _PtpBlock) and blk.fly is not None:
+            blk.fly = copies.get(id(blk.fly), blk.fly)  # type: ignore[assignment]
+            blk.traj = None
+        elif isinstance(blk, _CpBlock):
+            blk.gen = None
+    return [copies[id(blk)] for blk in blocks]
 
-    The first sample is the start. Raises PlanningError for bad input (as
-    :meth:`Interpolator.load`) or when the program does not finish within ``max_time``.
+
+def sample_blocks(blocks: Sequence[_Block], end: np.ndarray, start: np.ndarray,
+                  p: RobotParams = DEFAULT_PARAMS, dt: float = 0.0005, max_time: float = 600.0,
+                  margins: FeedMargins = DEFAULT_MARGINS,
+                  tcp_velocity_limit: float | None = None) -> ProgramSamples:
+    """Run planned blocks (copies of them) from ``start`` [m, rad] to their end, collecting
+    every setpoint; the first sample is the start.
+
+    Raises:
+        PlanningError: when the run fails or does not finish within ``max_time`` [s].
     """
     ip = Interpolator(p, dt, start, margins, tcp_velocity_limit)
-    ip.load(program)
+    ip.load_compiled(copy_blocks(blocks), end, start)
     rows = [SetpointBatch(ip.q.copy()[None], ip.qd.copy()[None], ip.qdd.copy()[None],
                           np.array([int(ip.status)]), np.array([-1]))]
     limit = int(max_time / dt)
@@ -1297,6 +1311,21 @@ def sample_program(program: MotionProgram | Sequence[Segment], start: np.ndarray
     )
 
 
+def sample_program(program: MotionProgram | Sequence[Segment], start: np.ndarray,
+                   p: RobotParams = DEFAULT_PARAMS, dt: float = 0.0005,
+                   max_time: float = 600.0, margins: FeedMargins = DEFAULT_MARGINS,
+                   tcp_velocity_limit: float | None = None) -> ProgramSamples:
+    """Plan a program from ``start`` [m, rad] and run it to its end, collecting every setpoint
+    (:func:`sample_blocks`).
+
+    Raises PlanningError for bad input (as :meth:`Interpolator.load`) or when the program does
+    not finish within ``max_time``.
+    """
+    blocks, end = compile_program(program, np.asarray(start, dtype=float), p, margins,
+                                  tcp_velocity_limit)
+    return sample_blocks(blocks, end, start, p, dt, max_time, margins, tcp_velocity_limit)
+
+
 __all__ = [
     "FiredEvent",
     "InterpStatus",
@@ -1306,6 +1335,8 @@ __all__ = [
     "Setpoint",
     "SetpointBatch",
     "compile_program",
+    "copy_blocks",
+    "sample_blocks",
     "sample_program",
 ]
 

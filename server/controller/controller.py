@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from agebot_core.checks.collision import CollisionModel
-from agebot_core.checks.jog_guard import JogReach, jog_reach
+from agebot_core.checks.supervision import JogReach, jog_reach, path_collision
 from agebot_core.frames import Cell, Frame
 from agebot_core.kinematics import (
     PMObserver,
@@ -50,7 +50,13 @@ from agebot_core.kinematics import (
 from agebot_core.kinematics._xp import SCALAR
 from agebot_core.kinematics.sm import sm_forward_xp
 from agebot_core.params import AXIS_NAMES, X_NAMES, RobotParams
-from agebot_core.planning import Interpolator, InterpStatus, MotionProgram, compile_program
+from agebot_core.planning import (
+    Interpolator,
+    InterpStatus,
+    MotionProgram,
+    compile_program,
+    sample_blocks,
+)
 from agebot_core.planning.interpolator import BATCH_MIN_CYCLES
 from agebot_core.units import joints_to_display, x_to_display
 from server.bus import codecs
@@ -1085,10 +1091,17 @@ class Controller:
             ``(blocks, end, start)`` for :meth:`cmd_execute`.
 
         Raises:
-            ControllerError: while the robot moves; PlanningError for a refused program.
+            ControllerError: while the robot moves, or when the path would make the robot
+                touch the cell (``supervision.path_collision``); PlanningError for a refused
+                program.
         """
         start = self.planning_start()
-        blocks, end = compile_program(program, start, params or self.p)
+        p = params or self.p
+        blocks, end = compile_program(program, start, p)
+        model = self.collision if params is None else CollisionModel.for_cell(self.cell, p)
+        why = path_collision(model, sample_blocks(blocks, end, start, p, DT))
+        if why is not None:
+            raise ControllerError(f"move refused: {why}")
         return blocks, end, start
 
     def planning_start(self) -> np.ndarray:

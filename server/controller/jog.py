@@ -10,7 +10,7 @@ why; the controller then brings the axes to rest with the interpolator.
 
 The cell supervises every jog: with each start and renewal the controller gives the jog how
 far its coordinate may go before the robot comes within the cell's margin of a wall
-(:func:`agebot_core.checks.jog_guard.jog_reach`), and the jog brakes to stand before that, as
+(:func:`agebot_core.checks.supervision.jog_reach`), and the jog brakes to stand before that, as
 before a joint's range end.
 """
 
@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig
 
-from agebot_core.checks.jog_guard import JogReach
+from agebot_core.checks.supervision import JogReach
 from agebot_core.frames import Frame, x_from_mcs, x_to_mcs
 from agebot_core.kinematics import explain_ik, forward_kinematics, inverse_kinematics_codes
 from agebot_core.params import AXIS_NAMES, RobotParams

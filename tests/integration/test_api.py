@@ -139,6 +139,7 @@ def test_a_waited_move_ends_with_the_measured_joints_at_the_target(robot: Agebot
     (24 ms) after the controller computed it: the measured joints are then at the target.
     Answered at the computed end, d1 was still ~50 um short (a jerk-limited arrival)."""
     ready(robot)
+    robot.move_ptp(CLEAR_POSE, speed=0.5)  # from home, th1 + 4 deg swings into a wall
     start = robot.state()["joints"]
     goal = [start[0] + 80.0, start[1] + 4.0, *start[2:]]  # d1 mm, th1 deg
     for target in (goal, start):

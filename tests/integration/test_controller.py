@@ -15,7 +15,7 @@ from agebot_core.params import DEFAULT_PARAMS as P
 from agebot_core.units import joints_to_display
 from server.client import Agebot, AgebotApiError
 
-TARGET = [1600.0, 10.0, 80.0, 5.0, 63.6387, 63.6387, 63.6387]
+TARGET = [1600.0, 10.0, 60.0, 30.0, 63.6387, 63.6387, 63.6387]  # the path there clears every wall
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,7 @@ from cellproc import Cell, wait_for
 from agebot_core.checks.collision import CollisionModel
 from agebot_core.units import joints_from_display
 from server.bus.config import load_cell_config, load_robot_config
-from server.client import Agebot
+from server.client import Agebot, AgebotApiError
 
 P, _ = load_robot_config()
 MODEL = CollisionModel.for_cell(load_cell_config(), P)
@@ -72,3 +72,16 @@ def test_a_cartesian_jog_down_onto_a_wall_halts_above_it(robot: Agebot) -> None:
     state = robot.state()
     assert state["X"][1] < above["X"][1] - 20.0  # it went down
     assert _clearance(state) >= 0.0095
+
+
+def test_a_move_through_a_wall_is_refused_before_it_moves(robot: Agebot) -> None:
+    robot.move_ptp(ABOVE_ENTRY_WALL, speed=0.5)
+    before = robot.state()
+    target = list(before["X"])
+    target[1] -= 300.0  # straight down through the load station's entry wall
+    with pytest.raises(AgebotApiError, match=r"move refused: collision: platform hits load "
+                       r"entry wall \(.*\), overlap .* mm at t = .* s into the move"):
+        robot.move_lin(target, speed=200.0)
+    after = robot.state()
+    assert after["state"] == "standby"
+    assert max(abs(a - b) for a, b in zip(after["joints"], before["joints"], strict=True)) < 0.05

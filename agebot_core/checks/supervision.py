@@ -1,5 +1,7 @@
-"""How far a jog may go before the robot comes too close to the cell (run-time supervision).
+"""Run-time supervision against the cell: how far a jog may go, and whether a planned move
+collides.
 
+**Jogs.**
 A jog moves one coordinate (a joint in ACS, one of X in MCS or a PCS) along a straight line in
 that coordinate. :func:`jog_reach` samples that line ahead of the robot, a few millimetres of
 body motion apart, and finds the first sample where a body of the robot (a link, the tool, the
@@ -13,6 +15,10 @@ there, or put there by hand) may jog wherever its clearance does not shrink furt
 The samples are at most :data:`SAMPLE_TRAVEL` of body motion apart, and a sample blocks when
 its clearance is under ``margin + SAMPLE_TRAVEL``: between two samples no body comes closer
 than the margin.
+
+**Moves.** :func:`path_collision` runs a planned move's samples against the cell: a move whose
+path would make a body touch a wall is refused before it starts (where the robot already
+overlaps a wall, a move that goes no deeper is allowed).
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ import numpy as np
 from agebot_core.checks.collision import CollisionModel
 from agebot_core.frames import Frame, x_from_mcs, x_to_mcs
 from agebot_core.kinematics import forward_kinematics, inverse_kinematics_codes
+from agebot_core.planning import ProgramSamples
 
 JOG_MARGIN = 0.01
 """Default closest approach of a jog to the cell [m]."""
@@ -101,3 +108,29 @@ def jog_reach(model: CollisionModel, theta: np.ndarray, frame: str, axis: int,
                         f"{first.obstacle.name}: {first.body}")
     # past a pose the IK cannot reach the jog stops on its own, saying why
     return JogReach(start + float(offsets[-1]), None)
+
+
+PATH_EVERY = 2
+"""A move's samples checked: every second one (1 ms apart at 2 kHz, at most 2 mm of body
+motion at the axes' top speeds)."""
+
+
+PATH_TOUCH = 1e-4
+"""Overlap a move's path may have [m]: a body that only touches a wall is no collision (from
+the drives' home, a move along the belt keeps the platform exactly level with the chambers'
+tops); 0.1 mm or more is."""
+
+
+def path_collision(model: CollisionModel, samples: ProgramSamples, dt: float = 0.0005
+                   ) -> str | None:
+    """Why a planned move collides (``"collision: platform hits load entry wall (...),
+    overlap 12.3 mm at t = 0.41 s into the move"``), or None when it does not."""
+    positions = samples.position[::PATH_EVERY]
+    if positions.shape[0] == 0:
+        return None
+    here = float(model.min_clearance(positions[:1])[0])
+    contacts = model.contacts(positions, threshold=min(-PATH_TOUCH, here - 1e-6))
+    if not contacts:
+        return None
+    first = min(contacts, key=lambda c: c.first_sample)
+    return f"{first.message()} at t = {first.first_sample * PATH_EVERY * dt:.2f} s into the move"

@@ -1,13 +1,18 @@
-"""A jog's reach against the cell (agebot_core.checks.jog_guard) and the jog that keeps it."""
+"""Run-time supervision against the cell (agebot_core.checks.supervision): a jog's reach and
+the jog that keeps it; a planned move through a wall."""
 
 from __future__ import annotations
+
+import re
 
 import numpy as np
 import pytest
 
 from agebot_core.checks.collision import CollisionModel
-from agebot_core.checks.jog_guard import JOG_MARGIN, SAMPLE_TRAVEL, jog_reach
+from agebot_core.checks.supervision import JOG_MARGIN, SAMPLE_TRAVEL, jog_reach, path_collision
 from agebot_core.kinematics import forward_kinematics, inverse_kinematics
+from agebot_core.planning import Interpolator, Lin, Ptp, compile_program, sample_blocks
+from agebot_core.units import joints_from_display
 from server.bus.config import load_cell_config, load_robot_config
 from server.controller.jog import Jog
 
@@ -78,3 +83,40 @@ def test_the_jog_brakes_to_stand_before_its_reach_and_says_why() -> None:
         t += dt
     assert jog.position[0] > reach.limit - 0.01  # it went most of the way
     assert jog.message == reach.halt
+
+
+def _washing_line() -> tuple[np.ndarray, np.ndarray]:
+    """Joints with the wrist 0.3 m down in the washing chamber, and X 1.2 m further along
+    the belt (in the rinsing chamber: through the washing chamber's exit wall)."""
+    x = forward_kinematics(HOME, P)
+    x[0], x[1], x[2] = -1.3, 0.6, 1.7
+    start = inverse_kinematics(x, P)
+    x[2] = 2.9
+    return start, x
+
+
+def test_a_planned_move_through_a_wall_is_found_with_the_body_the_wall_and_when() -> None:
+    start, target = _washing_line()
+    blocks, end = compile_program([Lin(tuple(target), speed=0.5)], start, P)
+    why = path_collision(MODEL, sample_blocks(blocks, end, start, P))
+    assert why is not None
+    assert why.startswith("collision: platform hits washing exit wall (")
+    assert re.search(r"at t = \d+\.\d\d s into the move$", why)
+
+
+def test_a_move_clear_of_the_walls_passes() -> None:
+    clear = joints_from_display(np.array([600.0, 0.0, 60.0, 30.0, 63.639, 63.639, 63.639]))
+    blocks, end = compile_program([Ptp(tuple(clear))], HOME, P)
+    assert path_collision(MODEL, sample_blocks(blocks, end, HOME, P)) is None
+
+
+def test_sampling_planned_blocks_leaves_them_to_run_as_planned() -> None:
+    start, target = _washing_line()
+    target[2] = 1.9  # within the chamber
+    blocks, end = compile_program([Ptp(tuple(HOME)), Lin(tuple(target), speed=0.5)], start, P)
+    checked = sample_blocks(blocks, end, start, P)  # as the controller checks a move
+    ip = Interpolator(P, position=start)
+    ip.load_compiled(blocks, end, start)
+    run = ip.step_many(len(checked.position) + 10)
+    assert run.cycles == len(checked.position) - 1
+    np.testing.assert_array_equal(run.position, checked.position[1:])
