@@ -33,11 +33,12 @@ def _rt_loop(seconds: float = 10.0) -> list[dict]:
                 robot.call("state")
                 ts.append(time.perf_counter() - t0)
             rtt = np.array(ts) * 1e3
+            robot.move_ptp(CLEAR_POSE, speed=0.5)  # d1 runs the belt clear of the walls
+            time.sleep(0.3)  # settled
             # jog latency: press to the first measured motion in the state publications
             first: list[float] = []
             sub = robot.subscribe_state(lambda s: first.append(time.perf_counter())
                                         if abs(s["joint_velocities"][0]) > 1.0 else None)
-            robot.move_ptp(CLEAR_POSE, speed=0.5)  # d1 runs the belt clear of the walls
             t_press = time.perf_counter()
             with robot.jog("d1", 0.5):
                 time.sleep(0.4)

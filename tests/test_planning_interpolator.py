@@ -87,16 +87,22 @@ def _tcp(pos: np.ndarray) -> np.ndarray:
 def _path_error(tcp: np.ndarray, geo: object) -> float:
     """Largest distance [m] of the samples from the exact geometry.
 
-    Nearest point of a dense sampling, refined on a finer local sampling where the first
-    answer is above 1 µm (tight turns of random NURBS).
+    The distance to the polyline through 40,001 points of the geometry (its two segments at
+    the nearest point): a chord of 1/40,000 of a path up to 1 m long lies within 0.1 µm of a
+    curve of 1 mm radius, the tightest the feed follows.
     """
     length = geo.length  # type: ignore[attr-defined]
-    s = np.linspace(0.0, length, 40001)
-    dist, idx = cKDTree(geo.tcp(s)).query(tcp)  # type: ignore[attr-defined]
-    for k in np.flatnonzero(dist > 1e-6):
-        local = np.linspace(s[max(idx[k] - 2, 0)], s[min(idx[k] + 2, s.size - 1)], 2001)
-        dist[k] = np.linalg.norm(geo.tcp(local) - tcp[k], axis=1).min()  # type: ignore
-    return float(dist.max())
+    pts = geo.tcp(np.linspace(0.0, length, 40001))  # type: ignore[attr-defined]
+    _, idx = cKDTree(pts).query(tcp)
+    best = np.full(tcp.shape[0], np.inf)
+    for first in (idx - 1, idx):
+        lo = np.clip(first, 0, pts.shape[0] - 2)
+        a, ab = pts[lo], pts[lo + 1] - pts[lo]
+        t = np.einsum("ij,ij->i", tcp - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab),
+                                                              1e-300)
+        foot = a + np.clip(t, 0.0, 1.0)[:, None] * ab
+        best = np.minimum(best, np.linalg.norm(tcp - foot, axis=1))
+    return float(best.max())
 
 
 def _start(ip_x: np.ndarray = X0) -> Interpolator:
