@@ -25,7 +25,8 @@ from agebot_core.units import joints_to_display
 from server.bus.zenoh_session import free_tcp_endpoint
 from server.client import Agebot, AgebotApiError
 
-FAR = [1600.0, 10.0, 80.0, 5.0, 63.6387, 63.6387, 63.6387]
+# high over the chambers: the PTPs from home and between FAR and NEAR clear every wall
+FAR = [1600.0, 10.0, 60.0, 30.0, 63.6387, 63.6387, 63.6387]
 NEAR = [700.0, -5.0, 70.0, 20.0, 63.6387, 63.6387, 63.6387]
 
 
