@@ -46,15 +46,19 @@ def top_speed(p: RobotParams, frame: str, axis: int, speed_limit: float) -> floa
     return speed_limit if axis < 3 else CART_ROT_SPEED
 
 
+def ramp_limits(p: RobotParams, frame: str, axis: int) -> tuple[float, float]:
+    """The jog ramp's acceleration and jerk [m/s^2, m/s^3 or rad]: half the joint's in ACS."""
+    if frame == "ACS":
+        return 0.5 * float(p.max_acceleration[axis]), 0.5 * float(p.max_jerk[axis])
+    return CART_ACC, CART_JERK
+
+
 def reach_horizon(p: RobotParams, frame: str, axis: int, velocity: float,
                   speed_limit: float) -> float:
     """How far ahead a jog at ``velocity`` (-1..1) needs its reach [m or rad]: its travel in
     :data:`REACH_HORIZON_S` and its brake from that speed."""
     v = abs(velocity) * top_speed(p, frame, axis, speed_limit)
-    if frame == "ACS":
-        acc, jerk = 0.5 * float(p.max_acceleration[axis]), 0.5 * float(p.max_jerk[axis])
-    else:
-        acc, jerk = CART_ACC, CART_JERK
+    acc, jerk = ramp_limits(p, frame, axis)
     return v * REACH_HORIZON_S + v * v / (2.0 * acc) + v * acc / jerk
 
 
@@ -106,13 +110,9 @@ class Jog:
             inp.control_interface = ControlInterface.Velocity
             inp.current_position, inp.current_velocity = [0.0], [0.0]
             inp.current_acceleration = [0.0]
-            if frame == "ACS":
-                inp.max_velocity = [float(self.p.max_velocity[axis])]
-                inp.max_acceleration = [float(self.p.max_acceleration[axis]) * 0.5]
-                inp.max_jerk = [float(self.p.max_jerk[axis]) * 0.5]
-            else:
-                inp.max_velocity, inp.max_acceleration = [10.0], [CART_ACC]
-                inp.max_jerk = [CART_JERK]
+            acc, jerk = ramp_limits(self.p, frame, axis)
+            inp.max_velocity = [float(self.p.max_velocity[axis]) if frame == "ACS" else 10.0]
+            inp.max_acceleration, inp.max_jerk = [acc], [jerk]
             self.active = True
         self._target = velocity * top_speed(self.p, frame, axis, speed_limit)
         self._deadline = now + JOG_HOLD_S
