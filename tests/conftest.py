@@ -46,12 +46,12 @@ def broken_envelope(monkeypatch: pytest.MonkeyPatch) -> None:
 
     import numpy as np
 
-    from agebot_core.planning import interpolator
+    from agebot_core.planning import lookahead
 
-    real = interpolator.build_table
+    real = lookahead.build_table
 
     def broken(*args: Any, **kwargs: Any) -> Any:
         table = real(*args, **kwargs)
         return dataclasses.replace(table, brake=np.zeros_like(table.brake))
 
-    monkeypatch.setattr(interpolator, "build_table", broken)
+    monkeypatch.setattr(lookahead, "build_table", broken)

@@ -277,6 +277,10 @@ class GeometricPath:
         """Which programmed segment holds parameter ``s`` (for messages)."""
         raise NotImplementedError
 
+    def where(self, s: float) -> str:
+        """The segment and the distance along the path at parameter ``s`` (for messages)."""
+        return f"{self.describe(s)} at {s * 1e3:.1f} mm along the path"
+
     def turn_hint(self, s: float) -> str:
         """What to change where the path turns too tightly at ``s`` (for messages)."""
         return ("move the control points apart (a control polygon that doubles back makes a "
@@ -386,6 +390,10 @@ class PathTable:
     axes leave the path more acceleration)."""
     level_jerk: tuple[RangeMin, ...] = ()
     """Path jerk limit [m/s^3] of each level below the top one."""
+    reserve: float = 0.0
+    """The reserve at U the table was planned with (one of ``FeedMargins.reserves``) [-]."""
+    speed_top: float = _BIG
+    """The speed levels' scale [m/s]: level l holds up to ``levels[l] * speed_top``."""
 
     @property
     def nodes(self) -> int:
@@ -470,8 +478,7 @@ class PathTable:
 
 def _describe_failure(path: GeometricPath, s: float, x: np.ndarray, p: RobotParams, elbow: int,
                       status: int) -> str:
-    return (f"{path.describe(s)} at {s * 1e3:.1f} mm along the path: "
-            f"{explain_ik(x, p, elbow, status)}")
+    return f"{path.where(s)}: {explain_ik(x, p, elbow, status)}"
 
 
 def _fine_derivatives(path: GeometricPath, s: np.ndarray, x: np.ndarray, q: np.ndarray,
@@ -560,7 +567,7 @@ def _sharpest_turn(path: GeometricPath, s: float, ds: float) -> float:
 def _turn_refused(path: GeometricPath, s: float, radius: float, allowed: float) -> PlanningError:
     found = f"{radius * 1e3:.3f} mm" if radius >= 1e-6 else "less than 0.001 mm"
     return PlanningError(
-        f"{path.describe(s)} at {s * 1e3:.1f} mm along the path: the TCP path turns with a "
+        f"{path.where(s)}: the TCP path turns with a "
         f"radius of {found}, below the smallest turn radius the feed can follow, "
         f"{allowed * 1e3:.3f} mm: {path.turn_hint(s)}")
 
@@ -592,7 +599,7 @@ def _time_estimate(brake: np.ndarray, speeds: tuple[float, ...], accs: list[np.n
 def build_table(path: GeometricPath, p: RobotParams = DEFAULT_PARAMS, elbow: int = 1,
                 margins: FeedMargins = DEFAULT_MARGINS, v_end: float = 0.0,
                 ds_target: float = DS_TARGET, tcp_velocity_limit: float | None = None,
-                v_start: float = 0.0) -> PathTable:
+                v_start: float = 0.0, speed_top: float | None = None) -> PathTable:
     """Sample a CP block and derive its feed limits (see the module docstring).
 
     Args:
@@ -604,6 +611,9 @@ def build_table(path: GeometricPath, p: RobotParams = DEFAULT_PARAMS, elbow: int
         ds_target: wanted grid step [m].
         tcp_velocity_limit: cap on the TCP speed [m/s] (e.g. manual mode); default the robot's.
         v_start: path speed at the start [m/s], for the duration estimate.
+        speed_top: the speed levels' scale [m/s] (the levels are its ``margins.levels``
+            fractions below the top level, which holds at every speed up to U); the table's
+            highest U when None. The windows of a block share one (see ``lookahead``).
 
     Raises:
         PlanningError: a pose on the path is unreachable, singular or outside a joint limit,
@@ -743,7 +753,7 @@ def build_table(path: GeometricPath, p: RobotParams = DEFAULT_PARAMS, elbow: int
         return np.minimum(w * (1.0 - 1e-9), u_base)
 
     # U, the speed levels, B and the range minima of the levels' A and J
-    Planned = tuple[np.ndarray, list[Level], np.ndarray, list[RangeMin], list[RangeMin]]
+    Planned = tuple[np.ndarray, list[Level], np.ndarray, list[RangeMin], list[RangeMin], float]
 
     def limits(reserve: float) -> tuple[float, Planned]:
         # U: the highest speed at which the path keeps ``reserve`` of its acceleration and jerk
@@ -765,10 +775,10 @@ def build_table(path: GeometricPath, p: RobotParams = DEFAULT_PARAMS, elbow: int
                 lo = np.where(good, mid, lo)
                 hi = np.where(good, hi, mid)
         u = np.maximum(hold(lo), 1e-4)
-        u_top = float(u.max())
+        u_top = float(u.max()) if speed_top is None else speed_top
         levels: list[Level] = []
         for frac in m.levels:
-            w = np.minimum(frac * u_top, u)
+            w = u if frac >= 1.0 else np.minimum(frac * u_top, u)
             acc = np.maximum(hold(acc_at(w, j_keep)), 1e-6)
             jerk = np.maximum(hold(jerk_at(w, acc)), 1e-4)
             # the acceleration must come down before a lower limit; it changes by at least
@@ -791,14 +801,15 @@ def build_table(path: GeometricPath, p: RobotParams = DEFAULT_PARAMS, elbow: int
         brake = level_brake_envelope(levels, acc_tables, jerk_tables, speeds, ds, v_end)
         est = _time_estimate(brake, speeds, [lv[1] for lv in levels], ds, v_start)
         return (est + float(np.median(levels[0][1] / levels[0][2])),
-                (u, levels, brake, acc_tables, jerk_tables))
+                (u, levels, brake, acc_tables, jerk_tables, u_top))
 
     # the reserve at U: the one whose feed (simulated on a coarse cycle) is fastest
     x_coef = quintic_coefficients(x, x1, x2, ds)
     q_coef = quintic_coefficients(q, q1, q2, ds)
 
-    def table_of(nominal: float, u_lim: np.ndarray, levels: list[Level], brake: np.ndarray,
-                 acc_tables: list[RangeMin], jerk_tables: list[RangeMin]) -> PathTable:
+    def table_of(reserve: float, nominal: float, u_lim: np.ndarray, levels: list[Level],
+                 brake: np.ndarray, acc_tables: list[RangeMin], jerk_tables: list[RangeMin],
+                 u_top: float) -> PathTable:
         _, acc_f, jerk_f = levels[-1]
         return PathTable(
             length=length, ds=ds, elbow=elbow, x_coef=x_coef, q_coef=q_coef,
@@ -806,15 +817,16 @@ def build_table(path: GeometricPath, p: RobotParams = DEFAULT_PARAMS, elbow: int
             vel_lim=u_lim, acc_lim=acc_f, jerk_lim=jerk_f, brake=brake,
             min_vel=RangeMin(u_lim), min_acc=acc_tables[-1], min_jerk=jerk_tables[-1],
             nominal_time=nominal,
-            level_speed=(*(frac * float(u_lim.max()) for frac in m.levels[:-1]), _BIG),
+            level_speed=(*(frac * u_top for frac in m.levels[:-1]), _BIG),
             level_acc=tuple(acc_tables[:-1]), level_jerk=tuple(jerk_tables[:-1]),
+            reserve=reserve, speed_top=u_top,
         )
 
     best: tuple[float, PathTable] | None = None
     guess: tuple[float, PathTable] | None = None  # by the estimate, if every feed stalls
     for reserve in m.reserves:
         est, planned = limits(reserve)
-        table = table_of(est, *planned)
+        table = table_of(reserve, est, *planned)
         if guess is None or est < guess[0]:
             guess = (est, table)
         if len(m.reserves) > 1:

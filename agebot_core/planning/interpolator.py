@@ -43,8 +43,8 @@ from agebot_core.planning.feedrate import (
     FeedrateGenerator,
     FeedStatus,
     PathTable,
-    build_table,
 )
+from agebot_core.planning.lookahead import Window, WindowPlan
 from agebot_core.planning.paths import (
     Piece,
     circle_by_centre,
@@ -192,14 +192,38 @@ class _PtpBlock:
 class _CpBlock:
     segment: int
     path: CompositePath
-    table: PathTable
+    plan: WindowPlan
+    first: Window
+    """Window 0, planned with the block."""
     segments: list[int]
+    nominal: float
+    """Estimated duration at 100 % [s]."""
     events: list[tuple[float, int, IoEvent]] = field(default_factory=list)
     entry_s: float = 0.0
     entry_v: float = 0.0
+    window: Window | None = None
+    """The window the feed runs in (None before the block starts)."""
+    failed: str = ""
+    """Why the next window could not be planned (the feed then comes to rest at the end of
+    the one it runs in)."""
     gen: FeedrateGenerator | None = None
     fixed_segment: int | None = None
     """The segment of a block of one piece (no blend): no per-cycle look-up."""
+
+    @property
+    def table(self) -> PathTable:
+        """The feed table of the window the feed runs in (window 0 before the start)."""
+        return (self.window or self.first).table
+
+    @property
+    def offset(self) -> float:
+        """Block parameter of the running table's ``s = 0`` [m]."""
+        return (self.window or self.first).offset
+
+    @property
+    def s(self) -> float:
+        """The feed's block parameter [m]."""
+        return self.offset + (self.gen.s if self.gen is not None else 0.0)
 
     def segment_at(self, s: float) -> int:
         """Program segment at block parameter ``s`` [m]."""
@@ -240,6 +264,15 @@ WAIT_EVENT = "wait"
 """Name of the :class:`IoEvent` that holds the motion (:class:`_WaitBlock`)."""
 
 _Block = _PtpBlock | _CpBlock | _DwellBlock | _EventBlock | _WaitBlock
+
+WindowSource = Callable[[_CpBlock, int], Window | None]
+"""Gives window ``k`` of a CP block, or None while it is not planned yet; raises
+:class:`PlanningError` when it cannot be planned."""
+
+
+def _plan_window(blk: _CpBlock, k: int) -> Window:
+    """The default :data:`WindowSource`: window ``k`` planned now."""
+    return blk.plan.window(k)
 
 
 def _to_mcs(values: tuple[float, ...], frame: str, pcs: Frame | None) -> np.ndarray:
@@ -311,8 +344,7 @@ def _cp_states(tab: PathTable, s: np.ndarray, v: np.ndarray, a: np.ndarray
 
 def _where_on(blk: _CpBlock, exc: PlanningError) -> str:
     """A feed error with the segment and the distance along the block's path."""
-    s = blk.gen.s if blk.gen is not None else 0.0
-    return f"{blk.path.describe(s)} at {s * 1e3:.1f} mm along the path: {exc}"
+    return f"{blk.path.where(blk.s)}: {exc}"
 
 
 def _with_index(exc: PlanningError, k: int, seg: Segment) -> PlanningError:
@@ -469,8 +501,9 @@ class _Compiler:
                     speeds: list[float], elbow: int,
                     events: list[tuple[int, int, IoEvent]]) -> None:
         path = CompositePath(pieces, zones, seg_of, speeds, self.names)
-        table = build_table(path, self.p, elbow, self.margins,
-                            tcp_velocity_limit=self.tcp_velocity_limit)
+        plan = WindowPlan(path, self.p, elbow, self.margins, self.tcp_velocity_limit)
+        x_end, q_end = plan.reach()
+        plan, first = plan.first()
         # an event fires in the middle of the blend after its piece
         at: list[tuple[float, int, IoEvent]] = []
         for pi, seg, ev in events:
@@ -482,10 +515,18 @@ class _Compiler:
             at.append((s_mark, seg, ev))
         at.sort(key=lambda e: e[0])
         single = len(path.items) == 1 and path.items[0].next_piece is None
-        self.blocks.append(_CpBlock(seg_of[0], path, table, seg_of, at,
+        nominal = first.table.nominal_time
+        if not first.last:  # the rest at the programmed speed (a rough estimate)
+            rest = np.linspace(first.handover, path.length, 64)
+            speed = np.minimum(path.speed_at(rest), self.p.tcp_max_velocity)
+            nominal += float(np.mean(1.0 / np.maximum(speed, 1e-3))) * (path.length
+                                                                       - first.handover)
+        self.blocks.append(_CpBlock(seg_of[0], path, plan, first, seg_of, nominal, at,
                                     fixed_segment=path.items[0].segment if single else None))
-        self.q = table.q_nodes[-1].copy()
-        self.x = table.x_nodes[-1].copy()
+        if first.last:
+            self.x, self.q = first.table.x_nodes[-1].copy(), first.table.q_nodes[-1].copy()
+        else:
+            self.x, self.q = x_end, q_end
 
 
 def compile_program(program: MotionProgram | Sequence[Segment], start: np.ndarray,
@@ -508,7 +549,7 @@ def compile_program(program: MotionProgram | Sequence[Segment], start: np.ndarra
             assert isinstance(seg, Ptp)
             if seg.blend > 0.0 and np.allclose(a.target, b.table.q_nodes[0], atol=1e-9):
                 a.fly = b
-                b.entry_s = min(float(seg.blend), 0.5 * b.table.length)
+                b.entry_s = min(float(seg.blend), 0.5 * b.first.handover)
     return blocks, comp.q
 
 
@@ -522,16 +563,20 @@ class Interpolator:
                  position: np.ndarray | Sequence[float] | None = None,
                  margins: FeedMargins = DEFAULT_MARGINS,
                  tcp_velocity_limit: float | None = None,
-                 free: Callable[[list[_Block]], None] | None = None) -> None:
+                 free: Callable[[Sequence[object]], None] | None = None,
+                 windows: WindowSource | None = None) -> None:
         """Args:
             params: robot parameters and limits.
             dt: cycle time [s].
             position: start joints [m, rad]; the robot's home pose when None.
             margins: feed-rate margins.
             tcp_velocity_limit: TCP speed cap [m/s] for CP moves (manual mode: 0.25).
-            free: takes the blocks that ran or were dropped, to free them elsewhere (a long
-                CP block's tables take milliseconds to free: a 2 kHz loop hands them to a
-                thread of its own); None: they are freed in the calling thread.
+            free: takes the blocks and windows that ran or were dropped, to free them
+                elsewhere (a window's tables take up to milliseconds to free: a 2 kHz loop
+                hands them to a thread of its own); None: they are freed in the calling thread.
+            windows: gives a CP block's next window when the feed reaches its handover
+                (None while it is not planned yet: the feed goes on in the window it has);
+                None: each is planned then, in the calling thread (offline sampling).
         """
         if not (math.isfinite(dt) and dt > 0):
             raise PlanningError(f"dt = {dt!r} s must be > 0")
@@ -560,6 +605,7 @@ class Interpolator:
         self._events: list[FiredEvent] = []
         self._retired: list[_Block] = []
         self._free = free
+        self._windows: WindowSource = windows or _plan_window
         self._end_q = self.q.copy()
         self._count = 0
         self._jog_target: np.ndarray | None = None
@@ -739,7 +785,7 @@ class Interpolator:
         if isinstance(block, _PtpBlock):
             return block.nominal
         if isinstance(block, _CpBlock):
-            return block.table.nominal_time
+            return block.nominal
         if isinstance(block, _DwellBlock):
             return block.duration
         return 0.0
@@ -757,9 +803,9 @@ class Interpolator:
             frac = min(blk.t / dur, 1.0) if dur > 0 else 1.0
             return Progress(blk.segment, frac, max(dur - blk.t, 0.0) + rest)
         if isinstance(blk, _CpBlock):
-            assert blk.gen is not None
-            seg, frac = blk.path.segment_at(blk.gen.s)
-            return Progress(seg, frac, blk.gen.remaining_time() + rest)
+            seg, frac = blk.path.segment_at(blk.s)
+            done = min(blk.s / blk.path.length, 1.0) if blk.path.length > 0 else 1.0
+            return Progress(seg, frac, blk.nominal * (1.0 - done) / k + rest)
         if isinstance(blk, _DwellBlock):
             frac = min(blk.t / blk.duration, 1.0) if blk.duration > 0 else 1.0
             return Progress(blk.segment, frac, max(blk.duration - blk.t, 0.0) + rest)
@@ -920,7 +966,8 @@ class Interpolator:
         """Make the CP blocks' feed generators now, not in the cycle that starts them."""
         for blk in blocks:
             if isinstance(blk, _CpBlock) and blk.gen is None:
-                blk.gen = FeedrateGenerator(blk.table, self.dt)
+                blk.window = blk.first
+                blk.gen = FeedrateGenerator(blk.first.table, self.dt)
 
     def _activate(self, blk: _Block) -> bool:
         """Prepare a block when it starts; False when there is nothing to do."""
@@ -931,7 +978,8 @@ class Interpolator:
             return True
         if isinstance(blk, _CpBlock):
             if blk.gen is None:
-                blk.gen = FeedrateGenerator(blk.table, self.dt)
+                blk.window = blk.first
+                blk.gen = FeedrateGenerator(blk.first.table, self.dt)
             return True
         if isinstance(blk, _WaitBlock):
             blk.fired = blk.released = False
@@ -1083,18 +1131,40 @@ class Interpolator:
 
     def _feed(self, blk: _CpBlock) -> FeedrateGenerator:
         """The block's feed, set for this cycle: the entry state of a flown-into block (on
-        its first cycle), the override and whether to brake."""
+        its first cycle), the next window once past the handover, the override and whether
+        to brake."""
         gen = blk.gen
-        assert gen is not None
-        if gen.s == 0.0 and gen.v == 0.0 and blk.entry_s > 0.0 and gen.status == FeedStatus.MOVING:
+        win = blk.window
+        assert gen is not None and win is not None
+        if (gen.s == 0.0 and gen.v == 0.0 and blk.entry_s > 0.0 and win.index == 0
+                and gen.status == FeedStatus.MOVING):
             gen.s, gen.v, gen.a = blk.entry_s, blk.entry_v, 0.0
+        if not win.last and not blk.failed and blk.s >= win.handover:
+            gen = self._next_window(blk, win, gen)
         gen.override = self.override
         gen.stopping = self._paused or self._stopping
         return gen
 
+    def _next_window(self, blk: _CpBlock, win: Window, gen: FeedrateGenerator
+                     ) -> FeedrateGenerator:
+        """Go on in the block's next window from the feed's state, when it is there; the
+        window it leaves is freed through ``free``."""
+        try:
+            nxt = self._windows(blk, win.index + 1)
+        except PlanningError as exc:  # the feed comes to rest at this window's end first
+            blk.failed = f"{exc}"
+            return gen
+        if nxt is None:
+            return gen
+        new = FeedrateGenerator(nxt.table, self.dt, blk.s - nxt.offset, gen.v, gen.a)
+        blk.window, blk.gen = nxt, new
+        if self._free is not None:
+            self._free([win, gen])
+        return new
+
     def _step_cp(self, blk: _CpBlock) -> Setpoint:
         gen = self._feed(blk)
-        s_before = gen.s
+        s_before = blk.s
         try:
             status = gen.step()
         except PlanningError as exc:  # a stall: name the segment (the cycle reports it)
@@ -1115,7 +1185,7 @@ class Interpolator:
     def _cp_passed(self, blk: _CpBlock, s_before: float) -> int:
         """Fire the block's events that the feed passed since ``s_before`` [m]; returns the
         program segment at the feed's ``s``."""
-        s = blk.gen.s  # type: ignore[union-attr]
+        s = blk.s
         for s_mark, ev_seg, ev in blk.events:
             if s_before < s_mark <= s:
                 self._events.append(FiredEvent(ev_seg, ev, self.time))
@@ -1123,13 +1193,27 @@ class Interpolator:
 
     @staticmethod
     def _next_mark(blk: _CpBlock, s: float) -> float:
-        """Path position [m] of the block's next event past ``s`` (inf when none is left)."""
-        return min((mark for mark, _, _ in blk.events if mark > s), default=math.inf)
+        """Block parameter [m] of the next event or handover past ``s`` (inf when none is
+        left)."""
+        win = blk.window
+        handover = math.inf if win is None or win.last else win.handover
+        return min(min((mark for mark, _, _ in blk.events if mark > s), default=math.inf),
+                   handover)
 
     def _cp_after(self, blk: _CpBlock, feed: FeedStatus, segment: int) -> None:
         """The state after a CP cycle whose feed says ``feed`` (``q`` is already set): the
         block done, held (a pause, a stop or override 0) or still moving."""
-        if feed == FeedStatus.DONE:
+        if feed == FeedStatus.DONE and not blk.window.last:  # type: ignore[union-attr]
+            # at rest at a window's end: a stop or a pause may end there; otherwise the next
+            # window did not come (a planner behind the feed, or one that failed)
+            self._hold()
+            if self._paused or self._stopping:
+                self._held(segment)
+            else:
+                self._fail(f"{blk.path.where(blk.s)}: the motion stopped on its path: "
+                           + (blk.failed or "the look-ahead ran dry (the next stretch of the "
+                              "path was not planned in time)"))
+        elif feed == FeedStatus.DONE:
             self.q = blk.table.q_nodes[-1].copy()
             self.x = blk.table.x_nodes[-1].copy()
             self._hold()
@@ -1151,10 +1235,11 @@ class Interpolator:
         gen = self._feed(blk)
         rows = pos.shape[0]
         path = np.empty((3, rows))
-        s_start = gen.s
+        s_start = blk.s
+        offset = blk.offset
         failure = ""
         try:
-            m = gen.run(path[0], path[1], path[2], self._next_mark(blk, s_start))
+            m = gen.run(path[0], path[1], path[2], self._next_mark(blk, s_start) - offset)
         except PlanningError as exc:  # (raised by the first cycle of a call only)
             failure = f"PlanningError: {_where_on(blk, exc)}"
             m = 0
@@ -1168,9 +1253,9 @@ class Interpolator:
             self.time += self.dt
         feed = gen.status
         if m:  # (a failure is the first cycle of a run: m = 0 then)
-            seg[:m] = blk.segments_at(path[0, :m])
+            seg[:m] = blk.segments_at(path[0, :m] + offset)
             # the run ends at the first cycle that passes an event: its events fire then
-            self._cp_passed(blk, float(path[0, m - 2]) if m > 1 else s_start)
+            self._cp_passed(blk, float(path[0, m - 2]) + offset if m > 1 else s_start)
             path_s, path_v, path_a = path[0, :m], path[1, :m], path[2, :m]
             tab = blk.table
             x, q_tab, qd, qdd = _cp_states(tab, path_s, path_v, path_a)
@@ -1272,6 +1357,8 @@ def copy_blocks(blocks: Sequence[_Block]) -> list[_Block]:
             blk.traj = None
         elif isinstance(blk, _CpBlock):
             blk.gen = None
+            blk.window = None
+            blk.failed = ""
     return [copies[id(blk)] for blk in blocks]
 
 

@@ -39,7 +39,7 @@ import queue
 import struct
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 
@@ -291,9 +291,9 @@ class Freer:
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._thread.start()
 
-    def free(self, items: list[Any]) -> None:
+    def free(self, items: Sequence[Any]) -> None:
         """Take ``items`` (the caller keeps no reference to them) and free them later."""
-        self._queue.put(items)
+        self._queue.put(list(items))
 
     def _run(self) -> None:
         while (items := self._queue.get()) is not None:

@@ -66,6 +66,7 @@ from server.controller.jog import Jog, reach_horizon
 from server.controller.line import CHAMBER_OUTPUTS, Line, LineConfig
 from server.controller.line_io import LineIo
 from server.controller.trace import TraceRecorder
+from server.controller.window_planner import WindowPlanner
 
 log = logging.getLogger("agebot.controller")
 # the state's TCP angles at a gimbal lock are still a valid display (gamma 0): no warning
@@ -202,7 +203,9 @@ class Controller:
         self._on_event = on_event or (lambda event: None)
         self.state = CellState.DISABLED
         self._freer = Freer()
-        self.interp = Interpolator(params, DT, position=params.home, free=self._freer.free)
+        self._windows = WindowPlanner(wait=virtual_time)
+        self.interp = Interpolator(params, DT, position=params.home, free=self._freer.free,
+                                   windows=self._windows.window)
         self.jog = Jog(params, DT)
         self.collision = CollisionModel.for_cell(cell, params)
         """The robot's bodies against the cell's walls, for the jogs' reach."""
@@ -284,6 +287,7 @@ class Controller:
         if self._thread is not None:
             self._thread.join(timeout=5.0)
         self._freer.close()
+        self._windows.close()
 
     def call(self, fn: Callable[[], Any], timeout: float = 5.0) -> Any:
         """Run ``fn`` inside the loop thread between two frames and return its result."""
@@ -896,6 +900,7 @@ class Controller:
                                      if v == "on" and k in CHAMBER_OUTPUTS})
         self.program_info = {"kind": "idle"}
         self.interp.release()  # its blocks go now, not when the next motion starts
+        self._windows.cancel()
         self.emit("motion_done" if outcome == "done" else "motion_ended",
                   **motion.result())
         motion.done.set()
@@ -1124,6 +1129,7 @@ class Controller:
         blocks, end, start = compiled
         self._sync_interp(self.cmd)
         self.interp.load_compiled(blocks, end, start)
+        self._windows.start(blocks)
         motion = self._new_motion(kind, label, owner, **meta)
         self._set_state(CellState.MOVING)
         return motion
