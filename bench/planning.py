@@ -43,9 +43,10 @@ from agebot_core.planning import (
     Ptp,
     plan_ptp,
     plan_ptp_to,
+    sample_blocks,
     simulate,
 )
-from agebot_core.planning.feedrate import PathTable
+from agebot_core.planning.feedrate import PathTable, build_table
 from agebot_core.planning.interpolator import _CpBlock, compile_program
 from agebot_core.planning.paths import ORIENTATION_RADIUS
 from bench._jerk_optimum import JERK_SHARE, jerk_optimum
@@ -98,8 +99,16 @@ def reference_programs() -> dict[str, tuple[np.ndarray, list]]:
 
 def _cp_tables(start: np.ndarray, program: list, p: RobotParams = P
                ) -> list[tuple[_CpBlock, PathTable]]:
+    """The program's CP blocks, each with one feed table over its whole path (the peers'
+    sampling of the block; the interpolator runs it window by window)."""
     blocks, _ = compile_program(MotionProgram.of(program), start, p)
-    return [(b, b.table) for b in blocks if isinstance(b, _CpBlock)]
+    return [(b, build_table(b.path, p, b.plan.elbow)) for b in blocks if isinstance(b, _CpBlock)]
+
+
+def _block_duration(block: _CpBlock, p: RobotParams = P) -> float:
+    """Our feed's duration [s] of a CP block, run by the interpolator (its windows)."""
+    q_start, _, q_end = block.plan.reach()
+    return float(sample_blocks([block], q_end, q_start, p, DT).t[-1])
 
 
 def _toppra_duration(block: _CpBlock, p: RobotParams = P) -> float:
@@ -274,7 +283,7 @@ def _durations(refs: dict[str, tuple[np.ndarray, list]], p: RobotParams = P,
         ours = topp = best = peak = over = 0.0
         for block, table in _cp_tables(start, program, p):
             law = simulate(table, DT)
-            ours += float(law[-1, 0])
+            ours += _block_duration(block, p)
             topp += _toppra_duration(block, p)
             t_opt, peak_b, over_b = jerk_optimum(block, table, law, p, jerk_share)
             best += t_opt

@@ -97,7 +97,7 @@ def test_the_check_runs_what_the_sampler_gives_it() -> None:
     loaded = load_recipe_located_small()
     calls: list[CompiledRecipe] = []
 
-    def too_fast(compiled: CompiledRecipe, dt: float) -> Samples:
+    def too_fast(compiled: CompiledRecipe, dt: float) -> list[Samples]:
         calls.append(compiled)
         n = 400
         t = np.arange(n) * dt
@@ -105,7 +105,7 @@ def test_the_check_runs_what_the_sampler_gives_it() -> None:
         pos[:, 0] += 2.0 * t  # d1 at 2 m/s: over its 1.5 m/s
         vel = np.zeros((n, 7))
         vel[:, 0] = 2.0
-        return Samples(pos, vel, np.zeros((n, 7)), np.zeros(n, dtype=int), dt)
+        return [Samples(pos, vel, np.zeros((n, 7)), np.zeros(n, dtype=int), dt)]
 
     report = check_recipe(loaded, PARAMS, CELL, sampler=too_fast)
     assert len(calls) == 1 and not report.ok

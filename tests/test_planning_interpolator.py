@@ -270,7 +270,7 @@ def test_pause_holds_on_the_path_and_resume_reaches_the_target() -> None:
     assert _path_error(_tcp(pos), line_path(X0, end)) <= 10e-6
 
 
-def test_the_blocks_that_ran_go_to_the_free_hook_once_at_rest() -> None:
+def test_the_blocks_that_ran_go_to_the_free_hook_their_windows_first() -> None:
     freed: list[list[object]] = []
     ip = Interpolator(P, DT, position=inverse_kinematics(X0), free=freed.append)
     ip.load([Lin(tuple(X0 + np.array([0.1, 0.0, 0.0, 0, 0, 0, 0])), speed=0.5)])
@@ -279,11 +279,14 @@ def test_the_blocks_that_ran_go_to_the_free_hook_once_at_rest() -> None:
     assert freed == []
     while ip.busy:
         ip.step()
+    # the block's window and feed go when it ends, the block itself once at rest
+    assert len(freed) == 1 and [type(x).__name__ for x in freed[0]] == ["Window",
+                                                                      "FeedrateGenerator"]
     ip.release()
-    assert len(freed) == 1 and len(freed[0]) == 1  # the LIN's block, handed over
-    assert getattr(freed[0][0], "table", None) is not None
+    assert len(freed) == 2 and len(freed[1]) == 1  # the LIN's block, handed over
+    assert getattr(freed[1][0], "plan", None) is not None
     ip.release()  # nothing more to hand over
-    assert len(freed) == 1
+    assert len(freed) == 2
 
 
 def test_estop_is_the_fastest_stop_in_limits_and_latches() -> None:

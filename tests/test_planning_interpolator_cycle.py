@@ -77,17 +77,20 @@ def test_setpoint_fast_constructor_equals_the_dataclass() -> None:
         raise AssertionError("a Setpoint must stay frozen")
 
 
-def test_finished_blocks_are_freed_by_the_next_command_at_rest_not_in_a_cycle() -> None:
-    ip = _loaded([PROGRAM[1]])
+def test_a_finished_block_goes_to_the_free_hook_not_freed_in_a_cycle() -> None:
+    freed: list[object] = []
+    ip = Interpolator(P, DT, inverse_kinematics(X0), free=freed.append)
+    ip.load([PROGRAM[1]])
     ref = weakref.ref(ip._blocks[0].table)
     assert ip._blocks[0].gen is not None  # made at load, not in the first cycle
     while ip.busy:
         ip.step()
-    gc.collect()
-    assert ref() is not None
     ip.load([Lin(tuple(X0), speed=0.5)])
     gc.collect()
-    assert ref() is None
+    assert ref() is not None  # held by what the hook took
+    freed.clear()
+    gc.collect()
+    assert ref() is None  # and by nothing else
 
 
 def _feed_pair(program: list) -> tuple[FeedrateGenerator, FeedrateGenerator, float]:

@@ -112,3 +112,22 @@ def test_a_window_that_does_not_come_stops_the_feed_on_its_path(why: str) -> Non
     # at rest on the path, at the end of window 0
     np.testing.assert_allclose(position[-1], first.table.q_nodes[-1], atol=1e-9)
     assert not np.any(ip.qd)
+
+
+def test_windows_planned_when_the_blocks_start_run_the_same_setpoints() -> None:
+    # a run compiled without its first windows (the controller's, which starts at once) and
+    # one compiled with them: bit for bit the same motion
+    from agebot_core.planning import Ptp, compile_program, sample_blocks
+
+    start = inverse_kinematics(X0)
+    above = X0 + np.array([0.05, 0.0, 0.05, 0.0, 0.0, 0.0, 0.0])
+    program = [Ptp(tuple(inverse_kinematics(above)), blend=0.05),
+               Lin(tuple(X0), speed=0.3), *zigzag(8)]
+    eager, end = compile_program(program, start, P)
+    lazy, end_lazy = compile_program(program, start, P, plan_first=False)
+    assert all(b.first is None for b in lazy if isinstance(b, _CpBlock))
+    np.testing.assert_array_equal(end, end_lazy)
+    a = sample_blocks(eager, end, start, P, DT)
+    b = sample_blocks(lazy, end_lazy, start, P, DT)
+    np.testing.assert_array_equal(a.position, b.position)
+    np.testing.assert_array_equal(a.acceleration, b.acceleration)

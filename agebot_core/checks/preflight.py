@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -35,7 +35,6 @@ from agebot_core.frames import Cell
 from agebot_core.kinematics.geometry import link_points
 from agebot_core.kinematics.pm import pm_forward_codes
 from agebot_core.params import DEFAULT_PARAMS, RobotParams
-from agebot_core.recipe._program import Planner
 from agebot_core.recipe.compiler import (
     CompiledMotion,
     CompiledRecipe,
@@ -188,26 +187,20 @@ class Samples:
     """(n, 3) ``[alpha, beta, gamma]`` [rad] if the sampler knows them (else PM forward)."""
 
 
-Sampler = Callable[[CompiledRecipe, float], Samples]
-"""Samples a compiled recipe at the given period (the default runs the interpolator)."""
+Sampler = Callable[[CompiledRecipe, float], Iterable[Samples]]
+"""Samples a compiled recipe at the given period, in pieces of whole items, in order (the
+default runs the interpolator)."""
 
 
-def sample_program(compiled: CompiledRecipe, dt: float = DT, plan: Planner | None = None
-                   ) -> Samples:
-    """Run the recipe's motion program through the interpolator, sample by sample.
-
-    Args:
-        compiled: the recipe.
-        dt: sample period [s].
-        plan: plans the program, ``(program, start, params) -> (blocks, end)``;
-            ``compile_program`` when None (a caller's own can keep the plan to run it).
+def sample_program(compiled: CompiledRecipe, dt: float = DT) -> Iterator[Samples]:
+    """Run the recipe's motion program through the interpolator, in pieces of whole items.
 
     Raises:
         AgebotError: when the planner refuses a segment (the message names it).
     """
     from agebot_core.recipe._program import sample_compiled
 
-    return sample_compiled(compiled, dt, plan)
+    return sample_compiled(compiled, dt)
 
 
 def _position(located: _Located | None, path: str) -> tuple[int | None, int | None]:
@@ -277,101 +270,139 @@ def check_recipe(recipe: _Located | Recipe, params: RobotParams = DEFAULT_PARAMS
         return report
     report.warnings += [_from_recipe_issue(located, i) for i in compiled.warnings]
     report.motions = len(compiled.motions)
+    collision = CollisionModel.for_cell(cell, compiled.params, radii, solid_stations=solid_stations)
+    checker = _SampleCheck(report, compiled, collision, located)
     try:
-        samples = (sampler or sample_program)(compiled, dt)
+        for piece in (sampler or sample_program)(compiled, dt):
+            checker.piece(piece)
     except AgebotError as exc:
         path = getattr(exc, "path", "") or ""
         report.errors.append(_issue(located, path, f"the planner refuses the program: {exc}"))
         return report
-    _check_samples(report, compiled, samples, cell, radii, solid_stations, located)
+    checker.finish(dt)
     return report
 
 
-def _item_durations(compiled: CompiledRecipe, samples: Samples) -> list[float]:
-    counts = np.bincount(samples.item[samples.item >= 0], minlength=len(compiled.items))
-    durations = (counts[: len(compiled.items)] * samples.dt).tolist()
-    for k, item in enumerate(compiled.items):
-        if not isinstance(item, CompiledMotion) and item.kind == "dwell" and counts[k] == 0:
-            durations[k] = item.duration  # a sampler that does not play dwells
-    return [float(d) for d in durations]
+class _SampleCheck:
+    """The checks of a recipe's samples, piece by piece (each piece whole items): limits,
+    contacts and speed per motion, durations, the decimated TCP path."""
 
+    def __init__(self, report: CheckReport, compiled: CompiledRecipe, model: CollisionModel,
+                 located: _Located | None) -> None:
+        self.report = report
+        self.compiled = compiled
+        self.model = model
+        self.located = located
+        self.counts = np.zeros(len(compiled.items), dtype=np.int64)
+        self.min_clear = math.inf
+        self.path: list[np.ndarray] = []
+        """TCP samples every ``stride``-th (at most ``2 * PATH_POINTS`` kept)."""
+        self.stride = 1
+        self.seen = 0
 
-def _check_samples(report: CheckReport, compiled: CompiledRecipe, samples: Samples,
-                   cell: Cell, radii: RobotRadii, solid_stations: bool,
-                   located: _Located | None) -> None:
-    p = compiled.params
-    n = samples.position.shape[0]
-    report.samples = int(n)
-    durations = _item_durations(compiled, samples)
-    report.cycle_time_s = float(sum(durations))
-    report.chambers = {k: float(v) for k, v in compiled.chamber_times(durations).items()}
-    for span in compiled.chambers:
-        took = float(sum(durations[span.first: span.last + 1]))
-        if span.max_time is not None and took > span.max_time:
-            report.errors.append(_issue(
-                located, f"{span.path}.chamber.max_time",
-                f"chamber {span.name} takes {took:.1f} s, longer than max_time = "
-                f"{span.max_time:g} s", f"{span.max_time:g}"))
-    if n == 0:
-        return
-    if samples.wrist is not None:
-        wrist = np.asarray(samples.wrist, dtype=float)
-        bad_fk = np.zeros(0, dtype=int)
-    else:
-        wrist_fk = pm_forward_codes(samples.position[:, 4:], p)
-        wrist = wrist_fk.x_p
-        bad_fk = np.flatnonzero(wrist_fk.status != 0)
-    lp = link_points(samples.position, p, wrist=wrist)
-    tool = np.asarray(p.tool[:3])
-    tcp = lp.wrist + np.einsum("nij,j->ni", lp.platform_rotation, tool)
-    report.path_mm = (_decimate(tcp, PATH_POINTS) * 1e3).round(2).tolist()
-    model = CollisionModel.for_cell(cell, p, radii, solid_stations=solid_stations)
-    min_clear = math.inf
-    item_of = samples.item
-    order = np.argsort(item_of, kind="stable")
-    bounds = np.searchsorted(item_of[order], np.arange(len(compiled.items) + 1))
-    for k, item in enumerate(compiled.items):
-        idx = order[bounds[k]: bounds[k + 1]]
-        if idx.size == 0 or not isinstance(item, CompiledMotion):
-            continue
-        where = _motion_path(item)
-        if np.intersect1d(idx, bad_fk).size:
-            report.errors.append(_issue(located, where, "unreachable: the wrist lengths of a "
-                                        "sample have no assembled pose"))
-        for v in check_trajectory(samples.position[idx], samples.dt, p,
-                                  samples.velocity[idx], samples.acceleration[idx],
-                                  wrist[idx]):
-            report.limit_violations += 1
-            t_in = v.sample * samples.dt
-            report.errors.append(_issue(located, where, f"{v.message} at t = {t_in:.3f} s "
-                                        f"into the {item.kind} ({v.samples} samples)"))
-        contacts = model.contacts(samples.position[idx], wrist[idx],
-                                  threshold=CLEARANCE_MEASURED)
-        for c in contacts:
-            min_clear = min(min_clear, c.clearance)
-            if c.clearance >= CLEARANCE_WARNING:
+    def _keep_path(self, tcp: np.ndarray) -> None:
+        first = (-self.seen) % self.stride
+        self.path.append(tcp[first::self.stride])
+        self.seen += tcp.shape[0]
+        if sum(p.shape[0] for p in self.path) > 2 * PATH_POINTS:
+            kept = np.concatenate(self.path)[::2]
+            self.path, self.stride = [kept], self.stride * 2
+
+    def piece(self, samples: Samples) -> None:
+        """Check the items of one piece."""
+        report, compiled, located = self.report, self.compiled, self.located
+        p = compiled.params
+        n = samples.position.shape[0]
+        report.samples += int(n)
+        self.counts += np.bincount(samples.item[samples.item >= 0],
+                                   minlength=len(compiled.items))[: len(compiled.items)]
+        if n == 0:
+            return
+        self._check_piece(samples, p, report, compiled, located)
+
+    def finish(self, dt: float) -> None:
+        """Durations, chambers and what spans the whole program."""
+        report, compiled, located = self.report, self.compiled, self.located
+        durations = (self.counts * dt).tolist()
+        for k, item in enumerate(compiled.items):
+            if (not isinstance(item, CompiledMotion) and item.kind == "dwell"
+                    and self.counts[k] == 0):
+                durations[k] = item.duration  # a sampler that does not play dwells
+        durations = [float(d) for d in durations]
+        report.cycle_time_s = float(sum(durations))
+        report.chambers = {k: float(v) for k, v in compiled.chamber_times(durations).items()}
+        for span in compiled.chambers:
+            took = float(sum(durations[span.first: span.last + 1]))
+            if span.max_time is not None and took > span.max_time:
+                report.errors.append(_issue(
+                    located, f"{span.path}.chamber.max_time",
+                    f"chamber {span.name} takes {took:.1f} s, longer than max_time = "
+                    f"{span.max_time:g} s", f"{span.max_time:g}"))
+        if self.path:
+            tcp = np.concatenate(self.path)
+            report.path_mm = (_decimate(tcp, PATH_POINTS) * 1e3).round(2).tolist()
+        if math.isfinite(self.min_clear):
+            report.min_clearance_mm = round(self.min_clear * 1e3, 1)
+        _dedupe(report)
+
+    def _check_piece(self, samples: Samples, p: RobotParams, report: CheckReport,
+                     compiled: CompiledRecipe, located: _Located | None) -> None:
+        if samples.wrist is not None:
+            wrist = np.asarray(samples.wrist, dtype=float)
+            bad_fk = np.zeros(0, dtype=int)
+        else:
+            wrist_fk = pm_forward_codes(samples.position[:, 4:], p)
+            wrist = wrist_fk.x_p
+            bad_fk = np.flatnonzero(wrist_fk.status != 0)
+        lp = link_points(samples.position, p, wrist=wrist)
+        tool = np.asarray(p.tool[:3])
+        tcp = lp.wrist + np.einsum("nij,j->ni", lp.platform_rotation, tool)
+        self._keep_path(tcp)
+        model = self.model
+        item_of = samples.item
+        order = np.argsort(item_of, kind="stable")
+        bounds = np.searchsorted(item_of[order], np.arange(len(compiled.items) + 1))
+        for k, item in enumerate(compiled.items):
+            idx = order[bounds[k]: bounds[k + 1]]
+            if idx.size == 0 or not isinstance(item, CompiledMotion):
                 continue
-            at_sample = c.first_sample if c.clearance < 0 else c.sample
-            t_in = at_sample * samples.dt
-            at = tcp[idx[at_sample]] * 1e3
-            where_tcp = f"TCP at ({at[0]:.0f}, {at[1]:.0f}, {at[2]:.0f}) mm"
-            if c.clearance < 0:
-                report.errors.append(_issue(located, where, f"{c.message()} at t = {t_in:.3f} s "
-                                            f"into the {item.kind} ({where_tcp})"))
-            else:
-                report.warnings.append(_issue(located, where, f"{c.message()} ({where_tcp})"))
-        seg = tcp[idx]
-        steps = np.linalg.norm(np.diff(seg, axis=0), axis=1) if idx.size > 2 else np.zeros(0)
-        if item.kind != "ptp" and float(np.sum(steps)) > SPEED_MIN_LENGTH:
-            speed = float(np.max(steps)) / samples.dt
-            if speed < SPEED_SHORTFALL * item.speed:
-                report.warnings.append(_issue(
-                    located, f"{where}.speed",
-                    f"the TCP peaks at {speed * 1e3:.0f} mm/s, below the programmed "
-                    f"{item.speed * 1e3:.0f} mm/s (the feedrate cannot reach it here: short "
-                    "segment, curvature, axis limits or a blend)", f"{item.speed * 1e3:g}"))
-    report.min_clearance_mm = None if not math.isfinite(min_clear) else round(min_clear * 1e3, 1)
-    _dedupe(report)
+            where = _motion_path(item)
+            if np.intersect1d(idx, bad_fk).size:
+                report.errors.append(_issue(located, where, "unreachable: the wrist lengths of a "
+                                            "sample have no assembled pose"))
+            for v in check_trajectory(samples.position[idx], samples.dt, p,
+                                      samples.velocity[idx], samples.acceleration[idx],
+                                      wrist[idx]):
+                report.limit_violations += 1
+                t_in = v.sample * samples.dt
+                report.errors.append(_issue(located, where, f"{v.message} at t = {t_in:.3f} s "
+                                            f"into the {item.kind} ({v.samples} samples)"))
+            contacts = model.contacts(samples.position[idx], wrist[idx],
+                                      threshold=CLEARANCE_MEASURED)
+            for c in contacts:
+                self.min_clear = min(self.min_clear, c.clearance)
+                if c.clearance >= CLEARANCE_WARNING:
+                    continue
+                at_sample = c.first_sample if c.clearance < 0 else c.sample
+                t_in = at_sample * samples.dt
+                at = tcp[idx[at_sample]] * 1e3
+                where_tcp = f"TCP at ({at[0]:.0f}, {at[1]:.0f}, {at[2]:.0f}) mm"
+                if c.clearance < 0:
+                    report.errors.append(_issue(located, where,
+                                                f"{c.message()} at t = {t_in:.3f} s into "
+                                                f"the {item.kind} ({where_tcp})"))
+                else:
+                    report.warnings.append(_issue(located, where, f"{c.message()} ({where_tcp})"))
+            seg = tcp[idx]
+            steps = np.linalg.norm(np.diff(seg, axis=0), axis=1) if idx.size > 2 else np.zeros(0)
+            if item.kind != "ptp" and float(np.sum(steps)) > SPEED_MIN_LENGTH:
+                speed = float(np.max(steps)) / samples.dt
+                if speed < SPEED_SHORTFALL * item.speed:
+                    report.warnings.append(_issue(
+                        located, f"{where}.speed",
+                        f"the TCP peaks at {speed * 1e3:.0f} mm/s, below the programmed "
+                        f"{item.speed * 1e3:.0f} mm/s (the feedrate cannot reach it here: short "
+                        "segment, curvature, axis limits or a blend)", f"{item.speed * 1e3:g}"))
 
 
 def _dedupe(report: CheckReport) -> None:

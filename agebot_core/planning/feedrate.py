@@ -1117,14 +1117,17 @@ class FeedrateGenerator:
 
 SELECT_DT = 0.002
 """Cycle [s] of the feed simulations that pick the reserve at U in :func:`build_table`."""
+SELECT_CHUNK = 256
+"""Cycles per compiled call of those simulations: the compiled cycle holds the GIL, and a
+window planned beside the controller's 2 kHz loop lets it in after each call (< 1 ms)."""
 
 
 def _feed_time(table: PathTable, dt: float, v0: float, max_time: float) -> float:
     """Duration [s] of the feed at 100 % from ``(0, v0)`` (``max_time`` when longer)."""
     gen = FeedrateGenerator(table, dt, 0.0, v0)
     limit = int(max_time / dt)
-    out = (np.empty(min(limit, FEED_CHUNK)), np.empty(min(limit, FEED_CHUNK)),
-           np.empty(min(limit, FEED_CHUNK)))
+    chunk = min(limit, SELECT_CHUNK)
+    out = (np.empty(chunk), np.empty(chunk), np.empty(chunk))
     k = 0
     while gen.status != FeedStatus.DONE and k < limit:
         k += gen.run(out[0][:limit - k], out[1][:limit - k], out[2][:limit - k])

@@ -44,7 +44,7 @@ from agebot_core.planning.feedrate import (
     FeedStatus,
     PathTable,
 )
-from agebot_core.planning.lookahead import Window, WindowPlan
+from agebot_core.planning.lookahead import SPAN, Window, WindowPlan
 from agebot_core.planning.paths import (
     Piece,
     circle_by_centre,
@@ -193,8 +193,10 @@ class _CpBlock:
     segment: int
     path: CompositePath
     plan: WindowPlan
-    first: Window
-    """Window 0, planned with the block."""
+    first: Window | None
+    """Window 0 (None until it is planned: by the window source when the block starts)."""
+    q_start: np.ndarray
+    """Joints at the block's start [m, rad]."""
     segments: list[int]
     nominal: float
     """Estimated duration at 100 % [s]."""
@@ -213,12 +215,14 @@ class _CpBlock:
     @property
     def table(self) -> PathTable:
         """The feed table of the window the feed runs in (window 0 before the start)."""
-        return (self.window or self.first).table
+        window = self.window or self.first
+        assert window is not None
+        return window.table
 
     @property
     def offset(self) -> float:
         """Block parameter of the running table's ``s = 0`` [m]."""
-        return (self.window or self.first).offset
+        return self.window.offset if self.window is not None else 0.0
 
     @property
     def s(self) -> float:
@@ -272,7 +276,7 @@ WindowSource = Callable[[_CpBlock, int], Window | None]
 
 def _plan_window(blk: _CpBlock, k: int) -> Window:
     """The default :data:`WindowSource`: window ``k`` planned now."""
-    return blk.plan.window(k)
+    return blk.plan.window(k, blk.first)
 
 
 def _to_mcs(values: tuple[float, ...], frame: str, pcs: Frame | None) -> np.ndarray:
@@ -390,6 +394,7 @@ class _Compiler:
     tcp_velocity_limit: float | None
     q: np.ndarray
     x: np.ndarray
+    plan_first: bool
     blocks: list[_Block] = field(default_factory=list)
     names: dict[int, str] = field(default_factory=dict)
 
@@ -502,8 +507,8 @@ class _Compiler:
                     events: list[tuple[int, int, IoEvent]]) -> None:
         path = CompositePath(pieces, zones, seg_of, speeds, self.names)
         plan = WindowPlan(path, self.p, elbow, self.margins, self.tcp_velocity_limit)
-        x_end, q_end = plan.reach()
-        plan, first = plan.first()
+        q_start, self.x, self.q = plan.reach()
+        first = plan.window(0) if self.plan_first else None
         # an event fires in the middle of the blend after its piece
         at: list[tuple[float, int, IoEvent]] = []
         for pi, seg, ev in events:
@@ -515,41 +520,43 @@ class _Compiler:
             at.append((s_mark, seg, ev))
         at.sort(key=lambda e: e[0])
         single = len(path.items) == 1 and path.items[0].next_piece is None
-        nominal = first.table.nominal_time
-        if not first.last:  # the rest at the programmed speed (a rough estimate)
-            rest = np.linspace(first.handover, path.length, 64)
-            speed = np.minimum(path.speed_at(rest), self.p.tcp_max_velocity)
-            nominal += float(np.mean(1.0 / np.maximum(speed, 1e-3))) * (path.length
-                                                                       - first.handover)
-        self.blocks.append(_CpBlock(seg_of[0], path, plan, first, seg_of, nominal, at,
+        if first is not None and first.last:
+            nominal = first.table.nominal_time
+        else:  # at the programmed speed (a rough estimate)
+            along = np.linspace(0.0, path.length, 64)
+            speed = np.minimum(path.speed_at(along), self.p.tcp_max_velocity)
+            nominal = float(np.mean(1.0 / np.maximum(speed, 1e-3))) * path.length
+        self.blocks.append(_CpBlock(seg_of[0], path, plan, first, q_start, seg_of, nominal, at,
                                     fixed_segment=path.items[0].segment if single else None))
-        if first.last:
-            self.x, self.q = first.table.x_nodes[-1].copy(), first.table.q_nodes[-1].copy()
-        else:
-            self.x, self.q = x_end, q_end
 
 
 def compile_program(program: MotionProgram | Sequence[Segment], start: np.ndarray,
                     p: RobotParams = DEFAULT_PARAMS, margins: FeedMargins = DEFAULT_MARGINS,
-                    tcp_velocity_limit: float | None = None, offset: int = 0
-                    ) -> tuple[list[_Block], np.ndarray]:
+                    tcp_velocity_limit: float | None = None, offset: int = 0,
+                    plan_first: bool = True) -> tuple[list[_Block], np.ndarray]:
     """Resolve and check every segment; returns the blocks and the end joints.
+
+    Every target is resolved and every CP block's reach checked (``WindowPlan.reach``);
+    ``plan_first`` plans each CP block's window 0 here too (its turns and singularities are
+    then refused here), else the interpolator's window source plans it when the block starts
+    (a run that starts at once: the controller's window planner plans ahead of the feed).
 
     Raises:
         PlanningError: naming the segment, the field and the value.
     """
     prog = MotionProgram.of(program)
     q = np.asarray(start, dtype=float).reshape(7)
-    comp = _Compiler(p, margins, tcp_velocity_limit, q.copy(), forward_kinematics(q, p))
+    comp = _Compiler(p, margins, tcp_velocity_limit, q.copy(), forward_kinematics(q, p),
+                     plan_first)
     blocks = comp.compile(prog.segments, offset)
     # a PTP with a blend flies into a CP block that follows it
     for a, b in itertools.pairwise(blocks):
         if isinstance(a, _PtpBlock) and isinstance(b, _CpBlock):
             seg = prog.segments[a.segment - offset]
             assert isinstance(seg, Ptp)
-            if seg.blend > 0.0 and np.allclose(a.target, b.table.q_nodes[0], atol=1e-9):
+            if seg.blend > 0.0 and np.allclose(a.target, b.q_start, atol=1e-9):
                 a.fly = b
-                b.entry_s = min(float(seg.blend), 0.5 * b.first.handover)
+                b.entry_s = min(float(seg.blend), 0.5 * min(SPAN, b.path.length))
     return blocks, comp.q
 
 
@@ -939,11 +946,24 @@ class Interpolator:
         must not, so they wait in ``_retired`` for :meth:`_release`.
         """
         if self._active is not None:
+            self._drop_windows(self._active)
             self._retired.append(self._active)
             self._active = None
         if queue and self._blocks:
+            for blk in self._blocks:
+                self._drop_windows(blk)
             self._retired.extend(self._blocks)
             self._blocks.clear()
+
+    def _drop_windows(self, blk: _Block) -> None:
+        """A retired CP block's windows and feed go now (through ``free``), not with the
+        block: the blocks of a long program pile up until it ends."""
+        if isinstance(blk, _CpBlock):
+            held = [w for w in (blk.window, blk.first, blk.gen) if w is not None]
+            held = list({id(w): w for w in held}.values())  # the window may be window 0
+            blk.window = blk.first = blk.gen = None
+            if held and self._free is not None:
+                self._free(held)
 
     def _release(self, at_rest: bool | None = None) -> None:
         """Free the retired blocks (through ``free``) from a command at rest (``at_rest``
@@ -965,7 +985,7 @@ class Interpolator:
     def _prepare(self, blocks: Sequence[_Block]) -> None:
         """Make the CP blocks' feed generators now, not in the cycle that starts them."""
         for blk in blocks:
-            if isinstance(blk, _CpBlock) and blk.gen is None:
+            if isinstance(blk, _CpBlock) and blk.gen is None and blk.first is not None:
                 blk.window = blk.first
                 blk.gen = FeedrateGenerator(blk.first.table, self.dt)
 
@@ -977,9 +997,7 @@ class Interpolator:
             blk.planned_override = -1.0
             return True
         if isinstance(blk, _CpBlock):
-            if blk.gen is None:
-                blk.window = blk.first
-                blk.gen = FeedrateGenerator(blk.first.table, self.dt)
+            self._start_cp(blk)
             return True
         if isinstance(blk, _WaitBlock):
             blk.fired = blk.released = False
@@ -991,6 +1009,9 @@ class Interpolator:
         k = self.override
         vmax = self.p.max_velocity * blk.speed * max(k, 1e-3)
         tv = ta = None
+        if blk.fly is not None and self._fly_window(blk.fly) is None:
+            blk.fly.entry_s = 0.0  # not planned yet: an exact stop where the block starts
+            blk.fly = None
         if blk.fly is not None:
             tab = blk.fly.table
             s_e = blk.fly.entry_s
@@ -1006,7 +1027,7 @@ class Interpolator:
             except PlanningError:
                 blk.fly.entry_s = 0.0
                 blk.fly.entry_v = 0.0
-                blk.target = tab.q_nodes[0].copy()
+                blk.target = blk.fly.q_start.copy()
                 blk.fly = None
                 blk.traj = plan_ptp(self.q, blk.target, self.p, self.qd, self.qdd,
                                     speed=blk.speed, synchronization=blk.synchronization,
@@ -1018,6 +1039,14 @@ class Interpolator:
         blk.t = 0.0
         blk.planned_override = k
         blk.braking = False
+
+    def _fly_window(self, fly: _CpBlock) -> Window | None:
+        """Window 0 of the CP block a PTP flies into; None while it is not planned (or when
+        it cannot be: the block reports why when it starts)."""
+        try:
+            return self._first_window(fly)
+        except PlanningError:
+            return None
 
     def _step_ptp(self, blk: _PtpBlock) -> Setpoint:
         hold = self._paused or self._stopping or self.override <= 0.0
@@ -1145,6 +1174,23 @@ class Interpolator:
         gen.stopping = self._paused or self._stopping
         return gen
 
+    def _first_window(self, blk: _CpBlock) -> Window | None:
+        """The block's window 0, from the window source when it is not planned yet (None:
+        not yet)."""
+        if blk.first is None:
+            blk.first = self._windows(blk, 0)
+        return blk.first
+
+    def _start_cp(self, blk: _CpBlock) -> bool:
+        """Make the block's feed when its window 0 is there; False while it is not."""
+        if blk.gen is None:
+            first = self._first_window(blk)
+            if first is None:
+                return False
+            blk.window = first
+            blk.gen = FeedrateGenerator(first.table, self.dt)
+        return True
+
     def _next_window(self, blk: _CpBlock, win: Window, gen: FeedrateGenerator
                      ) -> FeedrateGenerator:
         """Go on in the block's next window from the feed's state, when it is there; the
@@ -1163,6 +1209,12 @@ class Interpolator:
         return new
 
     def _step_cp(self, blk: _CpBlock) -> Setpoint:
+        if not self._start_cp(blk):  # at rest where the block starts, until window 0 comes
+            self._hold()
+            if self._stopping:
+                return self._held(blk.segment)
+            self.status = InterpStatus.PAUSED if self._held_still() else InterpStatus.MOVING
+            return self._setpoint(blk.segment)
         gen = self._feed(blk)
         s_before = blk.s
         try:

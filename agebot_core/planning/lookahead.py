@@ -126,10 +126,6 @@ class WindowPlan:
     elbow: int
     margins: FeedMargins
     tcp_velocity_limit: float | None
-    reserve: float | None = None
-    """The reserve at U window 0 chose, kept by the others (None before window 0)."""
-    speed_top: float | None = None
-    """Window 0's highest U [m/s], the speed levels' scale for the others."""
 
     @property
     def count(self) -> int:
@@ -143,30 +139,29 @@ class WindowPlan:
             return (0.0 if k == 0 else k * SPAN - LEAD), length, length
         return (0.0 if k == 0 else k * SPAN - LEAD), (k + 1) * SPAN, (k + 1) * SPAN + LOOKAHEAD
 
-    def window(self, k: int) -> Window:
-        """Plan window ``k`` (``k >= 1`` needs the plan :meth:`first` returned).
+    def window(self, k: int, first: Window | None = None) -> Window:
+        """Plan window ``k``; the later windows keep the reserve at U and the speed levels'
+        scale of ``first`` (window 0, needed for ``k >= 1``).
 
         Raises:
             PlanningError: as :func:`~agebot_core.planning.feedrate.build_table`, with the
                 segment and the distance along the block's path.
         """
         start, handover, end = self.bounds(k)
-        margins = self.margins if self.reserve is None else replace(
-            self.margins, reserves=(self.reserve,))
+        margins, speed_top = self.margins, None
+        if k > 0:
+            assert first is not None and first.index == 0
+            margins = replace(self.margins, reserves=(first.table.reserve,))
+            speed_top = first.table.speed_top
         stretch = PathStretch(self.path, start, end)
         table = build_table(stretch, self.params, self.elbow, margins,
                             ds_target=stretch.grid_step(),
-                            tcp_velocity_limit=self.tcp_velocity_limit, speed_top=self.speed_top)
+                            tcp_velocity_limit=self.tcp_velocity_limit, speed_top=speed_top)
         return Window(k, start, handover, table)
 
-    def first(self) -> tuple[WindowPlan, Window]:
-        """Plan window 0; returns the plan that the later windows are planned with."""
-        first = self.window(0)
-        return replace(self, reserve=first.table.reserve,
-                       speed_top=first.table.speed_top), first
-
-    def reach(self) -> tuple[np.ndarray, np.ndarray]:
-        """Check that the whole block is in reach; returns ``(X, theta)`` at its end.
+    def reach(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Check that the whole block is in reach; returns theta at its start and
+        ``(X, theta)`` at its end.
 
         The inverse kinematics every :data:`REACH_STEP` of the path (and at its end), so
         that a pose out of reach or outside a joint range anywhere on the block is refused
@@ -184,7 +179,7 @@ class WindowPlan:
             k = int(bad[0])
             raise PlanningError(f"{self.path.where(float(s[k]))}: "
                                 f"{explain_ik(x[k], self.params, self.elbow, int(status[k]))}")
-        return x[-1].copy(), q[-1].copy()
+        return q[0].copy(), x[-1].copy(), q[-1].copy()
 
 
 __all__ = ["BLEND_STEPS", "LEAD", "LOOKAHEAD", "REACH_STEP", "SPAN", "PathStretch", "Window",

@@ -13,7 +13,7 @@ Its durations are therefore upper bounds of the interpolator's.
 from __future__ import annotations
 
 import importlib
-from collections.abc import Callable
+from collections.abc import Iterator
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -194,8 +194,8 @@ def _sample_cp(motion: CompiledMotion, params: Any, dt: float) -> Sampled:
     return q, vel, acc, x[:, 4:]
 
 
-def reference_samples(compiled: CompiledRecipe, dt: float) -> Samples:
-    """The direct reference sampler (see the module docstring)."""
+def reference_samples(compiled: CompiledRecipe, dt: float) -> list[Samples]:
+    """The direct reference sampler (see the module docstring), in one piece."""
     from agebot_core.checks.preflight import Samples
     from agebot_core.recipe.compiler import CompiledMotion
 
@@ -227,29 +227,19 @@ def reference_samples(compiled: CompiledRecipe, dt: float) -> Samples:
         item.append(np.full(q.shape[0], k, dtype=int))
     if not pos:
         z = np.zeros((0, 7))
-        return Samples(z, z, z, np.zeros(0, dtype=int), dt, np.zeros((0, 3)))
-    return Samples(np.concatenate(pos), np.concatenate(vel), np.concatenate(acc),
-                   np.concatenate(item), dt, np.concatenate(wrist))
+        return [Samples(z, z, z, np.zeros(0, dtype=int), dt, np.zeros((0, 3)))]
+    return [Samples(np.concatenate(pos), np.concatenate(vel), np.concatenate(acc),
+                    np.concatenate(item), dt, np.concatenate(wrist))]
 
 
 STALL_TIME = 5.0
 """A motion segment whose setpoints stand still this long means the planner is stuck [s]."""
 
 
-Planner = Callable[[Any, np.ndarray, Any], tuple[list[Any], np.ndarray]]
-"""Plans a motion program: ``(program, start joints, params) -> (blocks, end joints)``, as
-``agebot_core.planning.compile_program``."""
-
-
-def interpolator_samples(compiled: CompiledRecipe, dt: float,
-                         plan: Planner | None = None) -> Samples:
-    """The recipe's program run through the planning package's interpolator at ``dt``.
-
-    Args:
-        compiled: the recipe.
-        dt: sample period [s].
-        plan: plans the program as ``compile_program(program, start, params)`` does (the
-            default); a caller's own keeps the plan it makes, to run it afterwards.
+def interpolator_samples(compiled: CompiledRecipe, dt: float) -> Iterator[Samples]:
+    """The recipe's program run through the planning package's interpolator at ``dt``, in
+    pieces of whole items (an item's samples come once it ends): a check holds one item's
+    samples and the look-ahead's windows, whatever the program's length.
 
     Raises:
         SegmentError: the planner refuses a segment, fails while running, stalls (no motion
@@ -270,11 +260,7 @@ def interpolator_samples(compiled: CompiledRecipe, dt: float,
     start = compiled.start.joints_array
     ip = Interpolator(compiled.params, dt, start)
     try:
-        if plan is None:
-            ip.load(program)
-        else:
-            blocks, end = plan(program, start, compiled.params)
-            ip.load_compiled(blocks, end, start)
+        ip.load(program)
     except PlanningError as exc:
         k = getattr(exc, "segment", None)
         raise SegmentError(str(exc), where(k) if isinstance(k, int) else "") from None
@@ -285,6 +271,17 @@ def interpolator_samples(compiled: CompiledRecipe, dt: float,
     vel: list[np.ndarray] = []
     acc: list[np.ndarray] = []
     seg: list[np.ndarray] = []
+
+    def piece(upto: int | None) -> Samples:
+        """The buffered samples of the items before ``upto`` (all when None), taken out."""
+        items = np.concatenate(seg)
+        cut = items.size if upto is None else int(np.searchsorted(items, upto, "left"))
+        whole = [np.concatenate(rows) for rows in (pos, vel, acc)]
+        out = Samples(whole[0][:cut], whole[1][:cut], whole[2][:cut], items[:cut], dt)
+        for rows, arr in zip((pos, vel, acc, seg), (*whole, items), strict=True):
+            rows[:] = [arr[cut:]]
+        return out
+
     still = 0
     cycles = 0
     while cycles < budget:
@@ -310,11 +307,13 @@ def interpolator_samples(compiled: CompiledRecipe, dt: float,
                                        "defect)", where(segment))
         if not ip.busy and ip.status == InterpStatus.IDLE:
             break
+        first = next((int(b[0]) for b in seg if b.size), None)
+        if first is not None and seg[-1].size and int(seg[-1][-1]) > first:
+            yield piece(int(seg[-1][-1]))  # the items before the one running now
     else:
-        raise SegmentError(f"the program does not end within {budget * dt:.0f} s",
-                           where(next((int(b[-1]) for b in reversed(seg) if b.size), -1)))
-    return Samples(np.concatenate(pos), np.concatenate(vel), np.concatenate(acc),
-                   np.concatenate(seg).astype(int), dt)
+        last = next((int(b[-1]) for b in reversed(seg) if b.size), -1)
+        raise SegmentError(f"the program does not end within {budget * dt:.0f} s", where(last))
+    yield piece(None)
 
 
 def _nominal(item: Any) -> float:
@@ -328,12 +327,11 @@ def _nominal(item: Any) -> float:
     return float(getattr(item, "duration", 0.0))
 
 
-def sample_compiled(compiled: CompiledRecipe, dt: float, plan: Planner | None = None
-                    ) -> Samples:
-    """2 kHz samples of the recipe: the interpolator's (planned by ``plan``, see
-    :func:`interpolator_samples`) when the planner has one."""
+def sample_compiled(compiled: CompiledRecipe, dt: float) -> Iterator[Samples]:
+    """2 kHz samples of the recipe in pieces of whole items: the interpolator's
+    (:func:`interpolator_samples`) when the planning package has one."""
     try:
         importlib.import_module("agebot_core.planning.interpolator")
     except ImportError:
-        return reference_samples(compiled, dt)
-    return interpolator_samples(compiled, dt, plan)
+        return iter(reference_samples(compiled, dt))
+    return interpolator_samples(compiled, dt)

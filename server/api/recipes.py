@@ -9,11 +9,8 @@ Step mode runs one recipe step per ``recipes/step``.
 
 from __future__ import annotations
 
-import functools
-import hashlib
 import logging
 import multiprocessing
-import pickle
 import threading
 import time
 from collections.abc import Callable
@@ -25,13 +22,12 @@ from typing import Any
 
 import numpy as np
 
-from agebot_core.checks import check_recipe, sample_program
+from agebot_core.checks import check_recipe
 from agebot_core.frames import Cell
 from agebot_core.params import RobotParams
 from agebot_core.planning import MotionProgram, compile_program
 from agebot_core.recipe import RecipeError
 from agebot_core.recipe.compiler import CompiledRecipe, compile_recipe
-from server.api.plan_transfer import PackedBlock, PlanFile, pack_blocks, read_plan, write_plan
 from server.api.service import EncodedJson
 from server.api.validate import ApiError, flag, number, text
 from server.bus.realtime import background_worker, release_free_memory
@@ -60,46 +56,11 @@ EXAMPLES_DIR = Path(__file__).resolve().parents[2] / "recipes"
 log = logging.getLogger(__name__)
 
 
-_KEPT_PLAN: dict[bytes, tuple[list[PackedBlock], np.ndarray]] = {}
-"""In the worker process: the plan of the recipe checked last there (its blocks packed, the
-end joints), by :func:`_plan_key`. Running a recipe after its check plans the same program from
-the same joints: :func:`plan_in_worker` takes it from here instead (the degreasing example's
-plan is 10 s of CPU and 55 MB pickled)."""
-
-
-def _plan_key(program: MotionProgram, start: np.ndarray, params: RobotParams) -> bytes:
-    blob = pickle.dumps((program, np.asarray(start, dtype=float).tobytes(), params),
-                        protocol=pickle.HIGHEST_PROTOCOL)
-    return hashlib.sha256(blob).digest()
-
-
-def _plan_and_keep(program: MotionProgram, start: np.ndarray, params: RobotParams
-                   ) -> tuple[list[Any], np.ndarray]:
-    """``compile_program``, keeping the plan in :data:`_KEPT_PLAN` (before it is run)."""
-    key = _plan_key(program, start, params)  # first: planning caches things on the program
-    blocks, end = compile_program(program, start, params)
-    _KEPT_PLAN.clear()
-    _KEPT_PLAN[key] = (pack_blocks(blocks), end.copy())
-    return blocks, end
-
-
 def check_in_worker(text: str, source: str, params: RobotParams, cell: Cell,
                     points: dict[str, Any], start: Any) -> dict[str, Any]:
-    """Load and check a recipe (runs in the check worker process); its plan is kept."""
+    """Load and check a recipe (runs in the check worker process)."""
     loaded = load_recipe_located(text, source)
-    sampler = functools.partial(sample_program, plan=_plan_and_keep)
-    return dict(check_recipe(loaded, params, cell, points, start, sampler=sampler).as_dict())
-
-
-def plan_in_worker(program: MotionProgram, start: np.ndarray, params: RobotParams
-                   ) -> PlanFile:
-    """Plan a recipe's motion program from ``start`` (runs in the worker process), or take
-    the plan its check kept; the plan goes to a file (:func:`read_plan` reads it)."""
-    kept = _KEPT_PLAN.get(_plan_key(program, start, params))
-    if kept is not None:
-        return write_plan(*kept)
-    blocks, end = compile_program(program, start, params)
-    return write_plan(pack_blocks(blocks), end)
+    return dict(check_recipe(loaded, params, cell, points, start).as_dict())
 
 
 class RecipeService:
@@ -325,13 +286,11 @@ class RecipeService:
     def _start(self, compiled: CompiledRecipe, program: MotionProgram, name: str, holder: str,
                run_id: int, first_item: int, lines: dict[str, int] | None = None) -> Any:
         ctl = self.ctl
-        # Planning a recipe (its feed tables) is seconds of CPU, in the worker process like a
-        # check: in this process it held the GIL that the 2 kHz loop needs, and the drives
-        # missed setpoints just before the run started.
+        # Targets and reach only (milliseconds): the controller's window planner plans the
+        # feed tables ahead of the motion, which starts at once
         start = ctl.planning_start()
-        plan = self._pool.submit(plan_in_worker, program, start,
-                                 compiled.params).result(timeout=CHECK_TIMEOUT_S)
-        planned = (read_plan(plan), plan.end, start)
+        blocks, end = compile_program(program, start, compiled.params, plan_first=False)
+        planned = (blocks, end, start)
         # (recipe path, chamber, line in the recipe's text) of each item
         items = [(getattr(item, "path", ""), item.chamber, (lines or {}).get(item.path))
                  for item in compiled.items]

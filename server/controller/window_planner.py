@@ -25,7 +25,8 @@ from agebot_core.planning.lookahead import Window
 log = logging.getLogger(__name__)
 
 AHEAD = 2
-"""Windows planned past the one a block's feed runs in [-]."""
+"""Windows planned past the one a block's feed runs in [-]; at most ``AHEAD + 1`` wait
+planned (the next blocks' first windows among them)."""
 
 _Planned = Window | PlanningError
 
@@ -40,7 +41,9 @@ class WindowPlanner:
         self._blocks: list[_CpBlock] = []
         self._ready: dict[tuple[int, int], _Planned] = {}
         self._taken: dict[int, int] = {}
-        """Per block (by id): the index of the last window the feed took."""
+        """Per block (by id): the index of the last window the feed took (-1: none)."""
+        self._first: dict[int, Window] = {}
+        """Per block (by id): its window 0, which the later windows are planned with."""
         self._generation = 0
         self._closed = False
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
@@ -51,9 +54,11 @@ class WindowPlanner:
         planned for the one before."""
         with self._lock:
             self._generation += 1
-            self._blocks = [b for b in blocks if isinstance(b, _CpBlock) and b.plan.count > 1]
+            self._blocks = [b for b in blocks if isinstance(b, _CpBlock)
+                            and (b.first is None or b.plan.count > 1)]
             self._ready.clear()
-            self._taken = {id(b): 0 for b in self._blocks}
+            self._taken = {id(b): -1 if b.first is None else 0 for b in self._blocks}
+            self._first = {id(b): b.first for b in self._blocks if b.first is not None}
             self._lock.notify_all()
 
     def cancel(self) -> None:
@@ -90,6 +95,8 @@ class WindowPlanner:
     def _next_job(self) -> tuple[int, _CpBlock, int] | None:
         """The next window to plan ``(generation, block, k)``; None when there is none now
         (all planned, or AHEAD of the feed)."""
+        if len(self._ready) > AHEAD:
+            return None  # as many windows wait as the feed may need next
         for blk in self._blocks:
             taken = self._taken[id(blk)]
             mine = [(k, w) for (b, k), w in self._ready.items() if b == id(blk)]
@@ -115,7 +122,7 @@ class WindowPlanner:
             generation, blk, k = job
             planned: _Planned
             try:
-                planned = blk.plan.window(k)
+                planned = blk.plan.window(k, self._first.get(id(blk)))
             except PlanningError as exc:
                 planned = exc
             except Exception as exc:  # a defect: the motion stops on its path with it
@@ -124,4 +131,6 @@ class WindowPlanner:
             with self._lock:
                 if generation == self._generation:
                     self._ready[(id(blk), k)] = planned
+                    if k == 0 and isinstance(planned, Window):
+                        self._first[id(blk)] = planned
                     self._lock.notify_all()
