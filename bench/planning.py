@@ -111,13 +111,12 @@ def _block_duration(block: _CpBlock, p: RobotParams = P) -> float:
     return float(sample_blocks([block], q_end, q_start, p, DT).t[-1])
 
 
-def _toppra_duration(block: _CpBlock, p: RobotParams = P) -> float:
+def _toppra_duration(block: _CpBlock, tab: PathTable, p: RobotParams = P) -> float:
     import toppra as ta
     import toppra.algorithm as algo
     import toppra.constraint as constraint
 
     logging.getLogger("toppra").setLevel(logging.ERROR)
-    tab = block.table
     n = tab.nodes
     s = np.linspace(0.0, tab.length, n + 1)
     x, tcp = block.path.evaluate(s)
@@ -175,8 +174,13 @@ def _run_program(start: np.ndarray, program: list, actions: dict[int, Callable] 
     error of the CP samples is checked after the run (forward kinematics and the exact
     geometry between the timed cycles had put the bench's own work into their caches).
     """
-    ip = Interpolator(P, DT, start)
-    ip.load(program)
+    blocks, end = compile_program(MotionProgram.of(program), start, P)
+    # every window planned before the run, as the controller's window planner has them
+    # ready: a cycle is timed without the planning of a window in it
+    ready = {(id(b), k): b.plan.window(k, b.first) for b in blocks if isinstance(b, _CpBlock)
+             for k in range(1, b.plan.count)}
+    ip = Interpolator(P, DT, start, windows=lambda b, k: ready[(id(b), k)])
+    ip.load_compiled(blocks, end, start)
     pos = [ip.q.copy()]
     on_path: dict[_CpBlock, tuple[list[float], list[int]]] = {}
     k = 0
@@ -191,7 +195,7 @@ def _run_program(start: np.ndarray, program: list, actions: dict[int, Callable] 
         blk = ip._active
         if isinstance(blk, _CpBlock) and blk.gen is not None:
             s_list, rows = on_path.setdefault(blk, ([], []))
-            s_list.append(blk.gen.s)
+            s_list.append(blk.s)
             rows.append(len(pos) - 1)
         k += 1
     positions = np.array(pos)
@@ -284,7 +288,7 @@ def _durations(refs: dict[str, tuple[np.ndarray, list]], p: RobotParams = P,
         for block, table in _cp_tables(start, program, p):
             law = simulate(table, DT)
             ours += _block_duration(block, p)
-            topp += _toppra_duration(block, p)
+            topp += _toppra_duration(block, table, p)
             t_opt, peak_b, over_b = jerk_optimum(block, table, law, p, jerk_share)
             best += t_opt
             peak = max(peak, peak_b)

@@ -52,7 +52,7 @@ def test_a_long_block_runs_window_by_window_within_the_limits_to_its_exact_end()
     ip = Interpolator(P, DT, inverse_kinematics(X0))
     ip.load(program)
     blk = _block(ip)
-    assert blk.path.length > 3 * (SPAN + LOOKAHEAD) and blk.plan.count >= 3
+    assert blk.path.length > 2 * (SPAN + LOOKAHEAD) and blk.plan.count >= 4
     samples = sample_program(program, inverse_kinematics(X0), P, DT)
     assert max(_limits(samples.position)) <= 1.01
     end = forward_kinematics(samples.position[-1])

@@ -198,6 +198,10 @@ class CompositePath(GeometricPath):
         return np.where(s >= self._middle[which], self._next_segment[which],
                         self._segment[which])
 
+    def joins(self) -> list[float]:
+        """Block parameters [m] where two items meet (a blend's ends)."""
+        return [it.start for it in self.items[1:]]
+
     def describe(self, s: float) -> str:
         """``segment 3`` for messages."""
         seg, _ = self.segment_at(s)

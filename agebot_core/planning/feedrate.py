@@ -79,6 +79,13 @@ MIN_TURN_RADIUS = 1e-3
 polygon doubles back, a tiny blend zone at a sharp corner) is refused before any motion, as the
 feed could not be planned within the axis limits there. It is ``TURN_STEPS`` of the finest grid
 step ``MIN_TURN_RADIUS / TURN_STEPS``."""
+JOIN_CELLS = 3
+"""Grid cells on either side of a join (:meth:`GeometricPath.joins`) where the joints' third
+derivatives get :data:`JOIN_MARGIN` [-]."""
+JOIN_MARGIN = 1.1
+"""Extra margin on the joints' third derivatives near a join [-], on top of the 10 % they
+always get: they jump there, and the feed's 2 kHz jerk overshot the axis limit by up to 1.9 %
+in the degreasing example's blends without it."""
 TURN_STEPS = 20
 """Grid steps per turn radius the tables are refined to [-] (a turn counts as resolved from 14
 steps on: 0.7 of it)."""
@@ -280,6 +287,10 @@ class GeometricPath:
     def where(self, s: float) -> str:
         """The segment and the distance along the path at parameter ``s`` (for messages)."""
         return f"{self.describe(s)} at {s * 1e3:.1f} mm along the path"
+
+    def joins(self) -> list[float]:
+        """Parameters [m] where two pieces of geometry meet (a blend's ends)."""
+        return []
 
     def turn_hint(self, s: float) -> str:
         """What to change where the path turns too tightly at ``s`` (for messages)."""
@@ -686,6 +697,10 @@ def build_table(path: GeometricPath, p: RobotParams = DEFAULT_PARAMS, elbow: int
     a3 = np.abs(np.column_stack([q3, p3t]))
     a3 = np.maximum.reduce([a3, np.r_[a3[1:], a3[-1:]], np.r_[a3[:1], a3[:-1]],
                             np.r_[a3[2:], a3[-2:]], np.r_[a3[:2], a3[:-2]]])
+    joins = np.asarray(path.joins(), dtype=float)
+    if joins.size:  # the third derivatives jump there: the interpolation overshoots them
+        near = np.abs(s[:, None] - joins[None, :]).min(axis=1) <= JOIN_CELLS * ds
+        a3[near] *= JOIN_MARGIN
     am = np.concatenate([m.safety * p.max_acceleration, [a_tcp]])
     jm = np.concatenate([m.safety * p.max_jerk, [j_tcp]])
     vj = m.safety * p.max_velocity

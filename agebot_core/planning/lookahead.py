@@ -17,8 +17,8 @@ its table (the envelope B), and window ``k``'s table ends at rest, so the feed c
 known path whatever comes after it. Window ``k + 1`` sees more of the path: over the stretch
 the two share, its B is at least window ``k``'s, and its U, A and J are the same limits of the
 same geometry (the reserve and the speed levels are fixed by window 0 for the whole block;
-the grids may differ). :data:`LOOKAHEAD` is longer than the feed's brakes from its top speed,
-so the rest at a window's end does not slow the feed before the handover. :data:`LEAD` keeps
+the grids may differ). :data:`LOOKAHEAD` is long enough that the rest at a window's end does
+not slow the feed before the handover. :data:`LEAD` keeps
 the window's range minima (over +-50 mm of the path) and its end differences away from the
 handover.
 
@@ -48,9 +48,11 @@ from agebot_core.planning.feedrate import (
 
 SPAN = 1.0
 """Distance between two handovers [m of block parameter]."""
-LOOKAHEAD = 0.5
-"""How far a window reaches past its handover [m]: more than the feed's brake from the TCP's
-top speed (1 m/s at the reference robot's 4 m/s^2 and 40 m/s^3 takes 0.18 m)."""
+LOOKAHEAD = 0.8
+"""How far a window reaches past its handover [m]: so far that the rest at its end does not
+slow the feed before the handover (at 0.5 m it did, on a blended reference path at 0.8 m/s:
+7.18 s instead of 7.12 s; the brake from U keeps only the reserve share of the path's
+acceleration)."""
 LEAD = 0.1
 """How far a window starts before the previous handover [m]."""
 REACH_STEP = 0.005
@@ -97,6 +99,11 @@ class PathStretch(GeometricPath):
     def turn_hint(self, s: float) -> str:
         """What to change where the path turns too tightly at ``s`` (for messages)."""
         return self.path.turn_hint(s + self.start)
+
+    def joins(self) -> list[float]:
+        """Stretch parameters [m] where two pieces of the block's path meet."""
+        return [j - self.start for j in self.path.joins()
+                if self.start <= j <= self.start + self.length]
 
 
 @dataclass(frozen=True, eq=False)
