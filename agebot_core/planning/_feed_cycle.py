@@ -526,6 +526,44 @@ def _fill(out: np.ndarray, end_brake: np.ndarray, at_end: bool, v_entry: float, 
 
 
 @_compiled_nogil
+def ramp_down_walk(acc: np.ndarray, step: np.ndarray) -> None:
+    """In place, backwards: ``acc[i] = min(acc[i], acc[i + 1] + step[i])`` (the acceleration
+    limit comes down before a lower one at no more than ``step`` a node)."""
+    for i in range(acc.size - 2, -1, -1):
+        lim = acc[i + 1] + step[i]
+        if lim < acc[i]:
+            acc[i] = lim
+
+
+@_compiled_nogil
+def forward_time(brake: np.ndarray, speeds: np.ndarray, two_a_ds: np.ndarray,
+                 v_start: float, ds: float) -> float:
+    """Duration [s] of the forward acceleration pass under the envelope ``brake`` (each
+    node's acceleration ``two_a_ds / (2 ds)`` that of the level of its speed, levels x
+    nodes; no jerk ramps), from ``v_start`` [m/s]."""
+    n1 = brake.size
+    k_top = speeds.size - 1
+    cur = v_start * v_start
+    total = 0.0
+    v_prev = 0.0
+    for i in range(n1):
+        if i:
+            v = math.sqrt(cur)
+            lv = 0
+            while lv < k_top and v > speeds[lv]:
+                lv += 1
+            cur = cur + two_a_ds[lv, i - 1]
+        b2 = brake[i] * brake[i]
+        if cur > b2:
+            cur = b2
+        v_i = math.sqrt(cur)
+        if i:
+            total += 2.0 * ds / max(v_i + v_prev, 1e-12)
+        v_prev = v_i
+    return total
+
+
+@_compiled_nogil
 def brake_curves(u: np.ndarray, speeds: np.ndarray, acc: np.ndarray, jerk: np.ndarray,
                  acc_f, acc_c, acc_s, jerk_f, jerk_c, jerk_s, ds: float, v_end: float,
                  end_brake: np.ndarray, out: np.ndarray) -> None:
@@ -628,3 +666,5 @@ def warm_up() -> None:
     b = np.empty(n + 1)
     brake_curves(u, np.array([np.inf]), fine[:, 0], fine[:, 0], fine, coarse, suffix, fine,
                  coarse, suffix, 0.001, 0.0, np.zeros(n + 1), b)
+    ramp_down_walk(b, u)
+    forward_time(b, speeds, fine[:, 0], 0.0, 0.001)

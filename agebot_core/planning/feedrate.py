@@ -587,24 +587,10 @@ def _time_estimate(brake: np.ndarray, speeds: tuple[float, ...], accs: list[np.n
                    ds: float, v_start: float) -> float:
     """Duration [s] of the forward acceleration pass under the envelope, each node's
     acceleration that of the level of its speed (no jerk ramps)."""
-    n1 = brake.size
-    k_top = len(speeds) - 1
-    two_a_ds = [(2.0 * a * ds).tolist() for a in accs]
-    bl = (brake**2).tolist()
-    fl = [0.0] * n1
-    cur = v_start * v_start
-    for i in range(n1):
-        if i:
-            v = math.sqrt(cur)
-            lv = 0
-            while lv < k_top and v > speeds[lv]:
-                lv += 1
-            cur = cur + two_a_ds[lv][i - 1]
-        if cur > bl[i]:
-            cur = bl[i]
-        fl[i] = cur
-    v_n = np.sqrt(np.asarray(fl))
-    return float(np.sum(2.0 * ds / np.maximum(v_n[1:] + v_n[:-1], 1e-12)))
+    two_a_ds = np.ascontiguousarray(np.stack([2.0 * a * ds for a in accs]), dtype=float)
+    return float(fc.forward_time(np.ascontiguousarray(brake, dtype=float),
+                                 np.asarray(speeds, dtype=float), two_a_ds, float(v_start),
+                                 float(ds)))
 
 
 def build_table(path: GeometricPath, p: RobotParams = DEFAULT_PARAMS, elbow: int = 1,
@@ -801,13 +787,8 @@ def build_table(path: GeometricPath, p: RobotParams = DEFAULT_PARAMS, elbow: int
             # meet, as the feed ramps with the lowest jerk limit on the ramp's way)
             reach = np.ceil(np.minimum(w * acc / jerk / ds, n)).astype(int) + 2
             j_ramp = RangeMin(jerk).query(idx, np.minimum(idx + reach, n))
-            acc_l = acc.tolist()
-            step = (j_ramp * ds / w).tolist()
-            for i in range(n - 1, -1, -1):
-                lim = acc_l[i + 1] + step[i]
-                if lim < acc_l[i]:
-                    acc_l[i] = lim
-            acc_f = np.asarray(acc_l)
+            acc_f = np.array(acc, dtype=float)
+            fc.ramp_down_walk(acc_f, np.ascontiguousarray(j_ramp * ds / w, dtype=float))
             acc_f = np.minimum(acc_f, np.r_[acc_f[0], acc_f[:-1]])
             levels.append((w, acc_f, jerk))
         speeds = tuple(frac * u_top for frac in m.levels)
