@@ -13,7 +13,9 @@ a run does not depend on the planner's speed.
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
 import threading
 from collections.abc import Sequence
 from typing import Any
@@ -111,6 +113,10 @@ class WindowPlanner:
         return None
 
     def _run(self) -> None:
+        # the lowest CPU priority: the drives, the loop and Zenoh's threads come first, and
+        # the windows still come well ahead of the feed (planning runs 20-30 times faster)
+        with contextlib.suppress(OSError, AttributeError):
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
         while True:
             with self._lock:
                 job = self._next_job()
