@@ -203,7 +203,7 @@ class Controller:
         self._on_event = on_event or (lambda event: None)
         self.state = CellState.DISABLED
         self._freer = Freer()
-        self._windows = WindowPlanner(wait=virtual_time)
+        self._windows = WindowPlanner(wait=virtual_time, free=self._freer.free)
         self.interp = Interpolator(params, DT, position=params.home, free=self._freer.free,
                                    windows=self._windows.window)
         self.jog = Jog(params, DT)

@@ -17,7 +17,7 @@ import contextlib
 import logging
 import os
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from agebot_core.errors import PlanningError
@@ -36,16 +36,20 @@ _Planned = Window | PlanningError
 class WindowPlanner:
     """Plans the CP windows of the program :meth:`start` was given, ahead of its feed."""
 
-    def __init__(self, wait: bool, name: str = "agebot-window-planner") -> None:
-        """``wait``: :meth:`window` waits for a window not planned yet (virtual time)."""
+    def __init__(self, wait: bool, free: Callable[[Sequence[object]], None] | None = None,
+                 name: str = "agebot-window-planner") -> None:
+        """``wait``: :meth:`window` waits for a window not planned yet (virtual time);
+        ``free`` takes the windows a new program drops (a thread of its own frees them)."""
         self._wait = wait
+        self._free = free
         self._lock = threading.Condition()
         self._blocks: list[_CpBlock] = []
         self._ready: dict[tuple[int, int], _Planned] = {}
         self._taken: dict[int, int] = {}
         """Per block (by id): the index of the last window the feed took (-1: none)."""
         self._first: dict[int, Window] = {}
-        """Per block (by id): its window 0, which the later windows are planned with."""
+        """Per block (by id): its window 0, which its later windows are planned with (until
+        its last one is planned)."""
         self._generation = 0
         self._closed = False
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
@@ -55,13 +59,16 @@ class WindowPlanner:
         """Plan the windows of these blocks (a program just loaded), dropping what was
         planned for the one before."""
         with self._lock:
+            dropped: list[object] = [*self._ready.values(), *self._first.values()]
             self._generation += 1
             self._blocks = [b for b in blocks if isinstance(b, _CpBlock)
                             and (b.first is None or b.plan.count > 1)]
-            self._ready.clear()
+            self._ready = {}
             self._taken = {id(b): -1 if b.first is None else 0 for b in self._blocks}
             self._first = {id(b): b.first for b in self._blocks if b.first is not None}
             self._lock.notify_all()
+        if dropped and self._free is not None:
+            self._free(dropped)
 
     def cancel(self) -> None:
         """Drop the program's windows (its motion ended)."""
@@ -137,6 +144,8 @@ class WindowPlanner:
             with self._lock:
                 if generation == self._generation:
                     self._ready[(id(blk), k)] = planned
-                    if k == 0 and isinstance(planned, Window):
+                    if k == 0 and isinstance(planned, Window) and blk.plan.count > 1:
                         self._first[id(blk)] = planned
+                    if k == blk.plan.count - 1:
+                        self._first.pop(id(blk), None)
                     self._lock.notify_all()
