@@ -87,8 +87,6 @@ def progress_text(program: dict[str, Any]) -> str:
     step = program.get("step")
     shown = step + 1 if isinstance(step, int) else "?"  # the state counts steps from 0
     bits = [f"recipe {program.get('recipe')}", f"step {shown} of {program.get('steps', '?')}"]
-    if program.get("segment"):
-        bits.append(str(program.get("segment")))
     if program.get("chamber"):
         bits.append(f"chamber {program.get('chamber')}")
     if program.get("remaining_s") is not None:
