@@ -1102,14 +1102,6 @@ class FeedrateGenerator:
                 break
         return k
 
-    def remaining_time(self) -> float:
-        """Rough time to the end at the current override [s]."""
-        if self.status == FeedStatus.DONE:
-            return 0.0
-        frac = max(0.0, 1.0 - self.s / self._len)
-        k = max(self.override, 1e-3)
-        return self.table.nominal_time * frac / k
-
 
 SELECT_DT = 0.002
 """Cycle [s] of the feed simulations that pick the reserve at U in :func:`build_table`."""
