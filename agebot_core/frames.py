@@ -12,7 +12,7 @@ With the default cell every frame is parallel to MCS, so only the position moves
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from typing import Any
 
@@ -114,6 +114,8 @@ class Cell:
     """Nothing stands above this height [m]."""
     barrier_y: float = 0.9
     """Height of the waterproof barrier plane over the chamber tops [m]."""
+    barrier_slot: tuple[float, float] = (-1.85, -1.0)
+    """x range of the barrier's sealed slot, which the wrist passes [m]."""
     jog_margin: float = 0.01
     """Closest approach of a jog to the cell [m] (``supervision.jog_margin``)."""
 
@@ -127,8 +129,7 @@ class Cell:
 
     def with_frame(self, frame: Frame) -> Cell:
         """A copy with ``frame`` added or replaced."""
-        return Cell(self.places, {**self.frames, frame.name: frame}, self.belt,
-                    self.free_above_y, self.barrier_y, self.jog_margin)
+        return replace(self, frames={**self.frames, frame.name: frame})
 
     @classmethod
     def from_config(cls, config: Mapping[str, Any]) -> Cell:
@@ -163,6 +164,8 @@ class Cell:
                                np.pi / 180.0)
             frames[name] = Frame(name, origin, rotation)
         belt = dict(config.get("belt", {}))
+        barrier = dict(config.get("barrier", {}))
+        slot = _range("barrier.slot", barrier.get("slot", [-1850.0, -1000.0]))
         margin = dict(config.get("supervision", {})).get("jog_margin", 10.0)
         if not isinstance(margin, int | float) or not 0.0 <= margin <= MAX_JOG_MARGIN_MM:
             raise ConfigError(f"supervision.jog_margin = {margin!r} must be a number of mm in "
@@ -172,7 +175,8 @@ class Cell:
             frames=frames,
             belt=(float(belt.get("z_min", 0.0)) / 1e3, float(belt.get("z_max", 6000.0)) / 1e3),
             free_above_y=float(config.get("free_above_y", 1000.0)) / 1e3,
-            barrier_y=float(dict(config.get("barrier", {})).get("y", 900.0)) / 1e3,
+            barrier_y=float(barrier.get("y", 900.0)) / 1e3,
+            barrier_slot=slot,
             jog_margin=float(margin) / 1e3,
         )
 

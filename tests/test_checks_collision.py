@@ -14,6 +14,7 @@ from agebot_core.checks.collision import (
     CollisionModel,
     RobotRadii,
     cell_obstacles,
+    cell_structures,
     robot_capsules,
     segment_box_distance,
 )
@@ -67,16 +68,36 @@ def test_distance_of_points_and_crossing_segments() -> None:
 
 def test_cell_boxes_are_walls_and_floors_of_open_top_places() -> None:
     boxes = cell_obstacles(CELL)
-    assert len(boxes) == 5 * len(CELL.places)
+    assert len(boxes) == 5 * len(CELL.places) + len(cell_structures(CELL))
     near = next(b for b in boxes if b.name == "washing near wall")
     assert near.lo[0] == pytest.approx(-0.72) and near.hi[0] == pytest.approx(-0.70)
     assert near.hi[1] == pytest.approx(0.9)
     floor = next(b for b in boxes if b.name == "drying floor")
     assert floor.lo[1] == pytest.approx(-0.4) and floor.hi[1] == pytest.approx(-0.38)
-    # nothing stands above the chamber tops
-    assert max(b.hi[1] for b in boxes) == pytest.approx(0.9)
+    # nothing stands above the chamber tops but the barrier plate lying on them
+    assert max(b.hi[1] for b in boxes if b.place != "barrier") == pytest.approx(0.9)
     solid = cell_obstacles(CELL, solid_stations=True)
     assert [b.name for b in solid if b.place == "load"] == ["load station"]
+
+
+def test_barrier_floor_and_belt_are_obstacles_and_the_column_rides_the_belt() -> None:
+    names = {b.name: b for b in cell_structures(CELL)}
+    far, near = names["barrier (far of the slot)"], names["barrier (near of the slot)"]
+    assert (far.hi[0], near.lo[0]) == pytest.approx(CELL.barrier_slot)
+    assert far.lo[1] < CELL.barrier_y < far.hi[1]
+    assert names["floor"].hi[1] == pytest.approx(-0.4)
+    assert {b.place for b in cell_structures(CELL)} == {"barrier", "floor", "belt"}
+    # an arm link brought down onto the barrier plate is a contact with it, not with a wall
+    seg = np.array([[-0.85, 0.9, 1.7], [-0.75, 0.9, 1.7]])
+    d = segment_box_distance(seg[0], seg[1], np.array(near.lo), np.array(near.hi))
+    assert d == 0.0
+    # the column stands on the belt's carriage: its pairs with the belt are not checked
+    home = np.array([0.1, 0.0, math.pi / 2, 0.0, 0.0636, 0.0636, 0.0636])
+    clear = MODEL.clearances(home[None])[0]
+    column = BODY_NAMES.index("column")
+    belt = [k for k, b in enumerate(MODEL.obstacles) if b.place == "belt"]
+    assert np.all(np.isinf(clear[column, belt]))
+    assert np.all(np.isfinite(np.delete(clear, belt, axis=1)))
 
 
 def wrist_depth_at_first_contact(x: float) -> tuple[float, str, str]:
@@ -92,17 +113,17 @@ def wrist_depth_at_first_contact(x: float) -> tuple[float, str, str]:
     return 0.9 - float(ys[k]), BODY_NAMES[body], MODEL.obstacles[box].name
 
 
-def test_wrist_reaches_about_200_mm_below_the_top_before_the_links_hit_the_near_wall() -> None:
+def test_wrist_reaches_about_100_mm_below_the_top_before_link_l3_meets_the_barrier() -> None:
     # docs/architecture.md "Default cell": reference parameters, elbow +1, over the chamber's centre
     depth, body, box = wrist_depth_at_first_contact(-1.3)
-    assert 0.17 <= depth <= 0.23
-    assert body == "link L3 (O2-O3)" and box == "washing near wall"
+    assert 0.09 <= depth <= 0.12
+    assert body == "link L3 (O2-O3)" and box == "barrier (near of the slot)"
 
 
-def test_the_near_wall_limits_the_depth_more_the_nearer_the_wrist_is_to_it() -> None:
-    near, _, _ = wrist_depth_at_first_contact(-1.1)
-    far, _, _ = wrist_depth_at_first_contact(-1.5)
-    assert near < 0.2 < far
+def test_the_barrier_limits_the_depth_more_the_nearer_the_wrist_is_to_the_belt() -> None:
+    near, _, _ = wrist_depth_at_first_contact(-1.2)
+    far, _, _ = wrist_depth_at_first_contact(-1.6)
+    assert near < 0.12 < far
 
 
 @settings(max_examples=15, deadline=None)

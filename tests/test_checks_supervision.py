@@ -14,7 +14,7 @@ from agebot_core.kinematics import forward_kinematics, inverse_kinematics
 from agebot_core.planning import Interpolator, Lin, Ptp, compile_program, sample_blocks
 from agebot_core.units import joints_from_display
 from server.bus.config import load_cell_config, load_robot_config
-from server.controller.jog import Jog
+from server.controller.jog import CREEP_FRACTION, Jog, reach_horizon
 
 P, _ = load_robot_config()
 CELL = load_cell_config()
@@ -83,6 +83,33 @@ def test_the_jog_brakes_to_stand_before_its_reach_and_says_why() -> None:
         t += dt
     assert jog.position[0] > reach.limit - 0.01  # it went most of the way
     assert jog.message == reach.halt
+
+
+def test_a_jog_slows_with_the_travel_left_before_its_halt_then_stands_there() -> None:
+    # the wrist 400 mm over the load station's entry wall, jogged down in MCS at 250 mm/s
+    x = forward_kinematics(HOME, P)
+    x[1], x[2] = 1.3, 0.21
+    dt, top = 0.0005, 0.25
+    jog = Jog(P, dt)
+    t, seen = 0.0, []
+    for k in range(6000):  # 3 s held; the reach renewed every 0.1 s as the controller does
+        if k % 200 == 0:
+            pos = inverse_kinematics(x, P) if k == 0 else jog.position
+            reach = jog_reach(MODEL, pos, "MCS", 1, -1.0,
+                              reach_horizon(P, "MCS", 1, -1.0, top))
+            jog.start("MCS", 1, -1.0, t, pos, 1, None, top, reach)
+        y_before = jog.coordinate()
+        jog.step(t)
+        seen.append((y_before - reach.limit, (y_before - jog.coordinate()) / dt, reach.halt))
+        t += dt
+    left, speed = np.array([s[0] for s in seen]), np.array([s[1] for s in seen])
+    assert speed.max() == pytest.approx(top, rel=1e-3)  # full speed far from the wall
+    halted = np.array([s[2] is not None for s in seen])
+    # the last 5 mm at creep speed (a brake at the last moment still goes 50 mm/s there)
+    near = halted & (left < 0.005) & (left > 0.0005)
+    assert near.any() and speed[near].max() <= 1.5 * CREEP_FRACTION * top
+    assert jog.coordinate() >= reach.limit - 1e-9 and not jog.velocity.any()
+    assert jog.message == "jog halted 10 mm before load entry wall: platform"
 
 
 def _washing_line() -> tuple[np.ndarray, np.ndarray]:

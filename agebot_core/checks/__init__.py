@@ -11,6 +11,7 @@ from agebot_core.checks.collision import (
     Contact,
     RobotRadii,
     cell_obstacles,
+    cell_structures,
     robot_capsules,
     segment_box_distance,
 )
@@ -35,6 +36,7 @@ __all__ = [
     "RobotRadii",
     "Samples",
     "cell_obstacles",
+    "cell_structures",
     "check_recipe",
     "check_trajectory",
     "pm_margins",

@@ -12,6 +12,9 @@ The cell is a set of axis-aligned boxes in MCS, from :class:`agebot_core.frames.
 is hollow and open at the top (four side walls and a floor, each a slab ``wall`` thick, inside
 the place's outline); a station is the same by default (its top is open so that the gripper
 reaches the part in its fixture; ``solid_stations=True`` makes it one solid block instead).
+Over the places lies the waterproof barrier, open along its sealed slot; under them the floor;
+along x = 0 the belt's beam and rails (:func:`cell_structures`). The HMI draws the same boxes.
+The carriage rides the rails, so the column is exempt from the belt's boxes.
 
 Distances are exact: along a segment ``p(t) = a + t (b - a)`` the squared distance to a box is
 a piecewise quadratic in ``t`` whose pieces end where ``p(t)`` crosses one of the box's six
@@ -36,6 +39,14 @@ from agebot_core.params import DEFAULT_PARAMS, RobotParams
 
 WALL_THICKNESS = 0.02
 """Default thickness of a chamber's walls and floor [m]."""
+BARRIER_THICKNESS = 0.01
+"""Thickness of the barrier plate, centred on ``Cell.barrier_y`` [m]."""
+FLOOR_THICKNESS = 0.02
+"""Thickness of the floor slab, its top level with the lowest place's floor [m]."""
+BELT_HALF_WIDTH = 0.18
+"""Half width of the belt's beam across x [m]; its rails stand at x = +-0.12."""
+BELT_BEAM_TOP, BELT_RAIL_TOP = -0.12, -0.09
+"""Heights of the beam's top and of the rails' top [m] (the carriage top is y = 0)."""
 
 
 @dataclass(frozen=True)
@@ -90,6 +101,20 @@ class Box:
     place: str
     lo: tuple[float, float, float]
     hi: tuple[float, float, float]
+    exempt: tuple[str, ...] = ()
+    """Bodies of :data:`BODY_NAMES` that cannot reach this box by construction (the column
+    on the belt it rides): their pairs with it are not checked."""
+
+    @property
+    def extents(self) -> tuple[float, float, float]:
+        """Size along x, y, z [m]."""
+        return (self.hi[0] - self.lo[0], self.hi[1] - self.lo[1], self.hi[2] - self.lo[2])
+
+    @property
+    def centre(self) -> tuple[float, float, float]:
+        """Centre [m]."""
+        return (0.5 * (self.lo[0] + self.hi[0]), 0.5 * (self.lo[1] + self.hi[1]),
+                0.5 * (self.lo[2] + self.hi[2]))
 
     def describe(self) -> str:
         """``washing near wall (x -720..-700, y -400..900, z 1200..2200 mm)``."""
@@ -108,7 +133,7 @@ def cell_obstacles(cell: Cell, wall: float = WALL_THICKNESS,
         solid_stations: model stations as solid blocks instead of open-top boxes.
 
     Returns:
-        One box per wall and floor (or per solid station).
+        One box per wall and floor (or per solid station), then :func:`cell_structures`.
     """
     boxes: list[Box] = []
     for place in cell.places.values():
@@ -127,7 +152,41 @@ def cell_obstacles(cell: Cell, wall: float = WALL_THICKNESS,
         }
         for label, (lo, hi) in walls.items():
             boxes.append(Box(f"{place.name} {label}", place.name, lo, hi))
-    return tuple(boxes)
+    return (*boxes, *cell_structures(cell))
+
+
+def cell_structures(cell: Cell) -> tuple[Box, ...]:
+    """The barrier (two plates beside its slot), the floor and the belt's beam and rails.
+
+    The barrier and the floor span the places (the floor 0.5 m beyond the belt's ends, from
+    1 m past the places' far side to 1.3 m across the belt); a cell without places has only
+    the belt and the floor under it.
+    """
+    xs = [v for pl in cell.places.values() for v in pl.x] or [-1.0, 0.0]
+    zs = [v for pl in cell.places.values() for v in pl.z] or list(cell.belt)
+    x0, x1, z0, z1 = min(xs), max(xs), min(zs), max(zs)
+    floor_top = min((pl.y[0] for pl in cell.places.values()), default=-0.4)
+    belt_z = (cell.belt[0] - 0.25, cell.belt[1] + 0.25)
+    y, half = cell.barrier_y, 0.5 * BARRIER_THICKNESS
+    out: list[Box] = []
+    if cell.places:
+        s0, s1 = cell.barrier_slot
+        if s0 > x0:
+            out.append(Box("barrier (far of the slot)", "barrier", (x0, y - half, z0),
+                           (s0, y + half, z1)))
+        if s1 < x1:
+            out.append(Box("barrier (near of the slot)", "barrier", (s1, y - half, z0),
+                           (x1, y + half, z1)))
+    out.append(Box("floor", "floor", (x0 - 1.0, floor_top - FLOOR_THICKNESS,
+                                      cell.belt[0] - 0.5),
+                   (1.3, floor_top, cell.belt[1] + 0.5)))
+    column = ("column",)
+    out.append(Box("belt beam", "belt", (-BELT_HALF_WIDTH, floor_top, belt_z[0]),
+                   (BELT_HALF_WIDTH, BELT_BEAM_TOP, belt_z[1]), column))
+    for side, xc in (("left", -0.12), ("right", 0.12)):
+        out.append(Box(f"belt {side} rail", "belt", (xc - 0.02, BELT_BEAM_TOP, belt_z[0]),
+                       (xc + 0.02, BELT_RAIL_TOP, belt_z[1]), column))
+    return tuple(out)
 
 
 def robot_capsules(theta: np.ndarray, p: RobotParams = DEFAULT_PARAMS,
@@ -237,6 +296,12 @@ class CollisionModel:
     def _r(self) -> np.ndarray:
         return body_radii(self.radii)
 
+    @cached_property
+    def _checked(self) -> np.ndarray:
+        """(bodies, obstacles): False for a body exempt from a box."""
+        return np.array([[name not in o.exempt for o in self.obstacles] for name in BODY_NAMES],
+                        dtype=bool).reshape(len(BODY_NAMES), len(self.obstacles))
+
     def clearances(self, theta: np.ndarray, wrist: np.ndarray | None = None) -> np.ndarray:
         """Clearance [m] of every body to every obstacle, shape (n, bodies, obstacles).
 
@@ -245,7 +310,7 @@ class CollisionModel:
         a, b = robot_capsules(theta, self.params, wrist)
         dist = segment_box_distance(a[:, :, None, :], b[:, :, None, :],
                                     self._lo[None, None], self._hi[None, None])
-        return dist - self._r[None, :, None]
+        return np.where(self._checked[None], dist - self._r[None, :, None], np.inf)
 
     def min_clearance(self, theta: np.ndarray, wrist: np.ndarray | None = None) -> np.ndarray:
         """Smallest clearance over bodies and obstacles per sample [m], shape (n,)."""
@@ -285,6 +350,7 @@ class CollisionModel:
         hi_c = hi_c.reshape(n_chunks, chunk, -1, 3).max(axis=1)
         near = np.all((lo_c[:, :, None, :] <= self._hi[None, None])
                       & (hi_c[:, :, None, :] >= self._lo[None, None]), axis=-1)
+        near &= self._checked[None]
         out: list[Contact] = []
         for body, obstacle in zip(*np.nonzero(near.any(axis=0)), strict=True):
             chunks = np.flatnonzero(near[:, body, obstacle])
@@ -317,6 +383,7 @@ __all__ = [
     "RobotRadii",
     "body_radii",
     "cell_obstacles",
+    "cell_structures",
     "robot_capsules",
     "segment_box_distance",
 ]

@@ -4,7 +4,7 @@
 units: {length: mm, angle: deg}
 belt: {z_min: 0.0, z_max: 6000.0, carriage_top_y: 0.0}
 free_above_y: 1000.0          # nothing stands above this height
-barrier: {y: 900.0}           # waterproof barrier plane over the chamber tops; the wrist passes a sealed slot
+barrier: {y: 900.0, slot: [-1850.0, -1000.0]}  # waterproof barrier over the chamber tops; the wrist passes its sealed slot (x range)
 supervision: {jog_margin: 10.0}  # a jog halts this far from the cell's walls, barrier, belt and floor
 places:
   load:    {kind: station, x: [-1900.0, -700.0], y: [-400.0, 900.0], z: [200.0, 1000.0]}

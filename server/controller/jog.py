@@ -10,8 +10,11 @@ why; the controller then brings the axes to rest with the interpolator.
 
 The cell supervises every jog: with each start and renewal the controller gives the jog how
 far its coordinate may go before the robot comes within the cell's margin of a wall
-(:func:`agebot_core.checks.supervision.jog_reach`), and the jog brakes to stand before that, as
-before a joint's range end.
+(:func:`agebot_core.checks.supervision.jog_reach`). Within :data:`SLOW_TIME` of travel before
+that point the jog slows in proportion to the travel left (down to :data:`CREEP_FRACTION` of
+its speed), then brakes to stand before it, as before a joint's range end. The slow-down
+follows the travel left along the jog, not the clearance: a jog alongside a wall keeps its
+speed.
 """
 
 from __future__ import annotations
@@ -33,6 +36,12 @@ CART_ROT_SPEED = 0.5
 CART_ACC, CART_JERK = 1.0, 10.0
 """Cartesian jog ramp: [m/s^2, m/s^3] (angles use the same numbers in rad)."""
 
+
+SLOW_TIME = 0.25
+"""A jog heading for its reach's halt slows to at most the travel left over this time [s]
+(a first-order approach: at 250 mm/s it slows from 62 mm before the halt)."""
+CREEP_FRACTION = 0.1
+"""The slowest a jog gets before its halt, as a fraction of its commanded speed [-]."""
 
 REACH_HORIZON_S = 0.3
 """A jog's reach looks this far ahead at its top speed [s], beyond its brake: renewals come
@@ -131,6 +140,7 @@ class Jog:
             self._target = target = 0.0
         if target != 0.0:
             self.message = None  # it moves (again): what stopped the last one is past
+            target = self._slowed(target)
         inp.target_velocity = [target]
         inp.target_acceleration = [0.0]
         result = self._otg.update(inp, self._out)
@@ -168,6 +178,19 @@ class Jog:
             self.acceleration = np.zeros(7)
             self.active = False
 
+    def coordinate(self) -> float:
+        """The jogged coordinate now [m or rad]: the joint (ACS) or X in the jog's frame."""
+        return float(self.position[self.axis] if self.frame == "ACS" else self._x[self.axis])
+
+    def _slowed(self, target: float) -> float:
+        """``target`` [m/s or rad/s] capped by the travel left before the reach's halt."""
+        r = self.reach
+        if r is None or r.halt is None:
+            return target
+        left = max(0.0, (r.limit - self.coordinate()) * (1.0 if target > 0 else -1.0))
+        cap = max(CREEP_FRACTION * abs(target), left / SLOW_TIME)
+        return target if abs(target) <= cap else (cap if target > 0 else -cap)
+
     def _must_stand(self, target: float) -> bool:
         """True when the jog must start braking now to stand inside the joint's range (ACS) and
         before its reach; sets :attr:`message` when that ends the jog early."""
@@ -179,14 +202,12 @@ class Jog:
         top = abs(v) + a_up * a_up / (2.0 * j_max)
         brake = (top * a_up / j_max + top * top / (2.0 * a_max)
                  + top * (a_max / j_max + 2.0 * self.dt))
+        c = self.coordinate()
         if self.frame == "ACS":
-            c = float(self.position[self.axis])
             lo, hi = self.p.position_limits[self.axis]
             if (target > 0 and c + brake >= hi) or (target < 0 and c - brake <= lo):
                 self.message = f"jog stopped: {AXIS_NAMES[self.axis]} reached its range end"
                 return True
-        else:
-            c = float(self._x[self.axis])
         r = self.reach
         if r is None or not ((target > 0 and c + brake >= r.limit)
                              or (target < 0 and c - brake <= r.limit)):

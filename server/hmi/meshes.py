@@ -12,6 +12,7 @@ import math
 import numpy as np
 import trimesh
 
+from agebot_core.checks.collision import cell_structures
 from agebot_core.frames import Cell, Place
 from agebot_core.params import RobotParams
 
@@ -162,52 +163,19 @@ def chamber_volume(place: Place, height: float = 1.0) -> trimesh.Trimesh:
                (0.5 * (x0 + x1), y0 + inner + h / 2, 0.5 * (z0 + z1)))
 
 
-def barrier(cell: Cell, slot: tuple[float, float] = (-1.6, -1.0)) -> trimesh.Trimesh:
-    """Waterproof barrier over the chamber tops, with the sealed slot the wrist passes, MCS.
-
-    Args:
-        cell: the cell (its places give the barrier's extent).
-        slot: x range of the slot [m] (the seal lips are drawn on both sides).
-    """
-    xs = [v for pl in cell.places.values() for v in pl.x]
-    zs = [v for pl in cell.places.values() for v in pl.z]
-    x0, x1, z0, z1 = min(xs), max(xs), min(zs), max(zs)
-    y = cell.barrier_y
-    cz, lz = 0.5 * (z0 + z1), z1 - z0
-    parts = []
-    if slot[0] > x0:
-        parts.append(box((slot[0] - x0, 0.01, lz), (0.5 * (x0 + slot[0]), y, cz)))
-    if slot[1] < x1:
-        parts.append(box((x1 - slot[1], 0.01, lz), (0.5 * (slot[1] + x1), y, cz)))
-    return _concat(parts)
+def structure(cell: Cell, kind: str) -> trimesh.Trimesh:
+    """The boxes of the collision model's ``kind`` (``barrier``, ``floor`` or ``belt``), MCS:
+    the HMI draws what the supervisor checks (:func:`agebot_core.checks.cell_structures`)."""
+    return _concat([box(b.extents, b.centre) for b in cell_structures(cell) if b.place == kind])
 
 
-def barrier_seals(cell: Cell, slot: tuple[float, float] = (-1.6, -1.0)) -> trimesh.Trimesh:
+def barrier_seals(cell: Cell) -> trimesh.Trimesh:
     """Seal lips along both edges of the barrier slot, MCS."""
     zs = [v for pl in cell.places.values() for v in pl.z]
     z0, z1 = min(zs), max(zs)
     return _concat([
-        box((0.03, 0.03, z1 - z0), (x, cell.barrier_y, 0.5 * (z0 + z1))) for x in slot])
-
-
-def floor(cell: Cell) -> trimesh.Trimesh:
-    """Floor slab under the line, top at the chambers' floor height, MCS."""
-    ys = [pl.y[0] for pl in cell.places.values()] or [-0.4]
-    top = min(ys)
-    z0, z1 = cell.belt[0] - 0.5, cell.belt[1] + 0.5
-    return box((4.2, 0.02, z1 - z0), (-0.8, top - 0.01, 0.5 * (z0 + z1)))
-
-
-def belt_rail(cell: Cell, floor_y: float = -0.4) -> trimesh.Trimesh:
-    """Linear belt axis: a beam along z with two rails on top, MCS (carriage top at y = 0)."""
-    z0, z1 = cell.belt[0] - 0.25, cell.belt[1] + 0.25
-    top = -0.12
-    cz, lz = 0.5 * (z0 + z1), z1 - z0
-    return _concat([
-        box((0.36, top - floor_y, lz), (0.0, 0.5 * (top + floor_y), cz)),
-        box((0.04, 0.03, lz), (-0.12, top + 0.015, cz)),
-        box((0.04, 0.03, lz), (0.12, top + 0.015, cz)),
-    ])
+        box((0.03, 0.03, z1 - z0), (x, cell.barrier_y, 0.5 * (z0 + z1)))
+        for x in cell.barrier_slot])
 
 
 def carriage() -> trimesh.Trimesh:

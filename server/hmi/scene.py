@@ -226,9 +226,8 @@ class CellView:
         self._texts: dict[str, str] = {}
         self._active: str | None = None
         self._entered_t = 0.0
-        fl = meshes.floor(cell)
-        parts: list[Part] = [(fl, (205, 205, 200), None),
-                             (meshes.belt_rail(cell, float(fl.bounds[1][1])), meshes.DARK, None)]
+        parts: list[Part] = [(meshes.structure(cell, "floor"), (205, 205, 200), None),
+                             (meshes.structure(cell, "belt"), meshes.DARK, None)]
         for name, place in cell.places.items():
             parts.append((meshes.place_walls(place), meshes.place_color(place), 0.45))
             if place.kind == "station":
@@ -246,7 +245,7 @@ class CellView:
                 position=(top[0], cell.free_above_y + 0.15, top[2]), anchor="bottom-center",
                 font_screen_scale=1.1)
         if cell.places:
-            parts += [(meshes.barrier(cell), (120, 160, 190), 0.18),
+            parts += [(meshes.structure(cell, "barrier"), (120, 160, 190), 0.18),
                       (meshes.barrier_seals(cell), meshes.DARK, None)]
             zs = [v for pl in cell.places.values() for v in pl.z]
             scene.add_label("/cell/barrier_label", "waterproof barrier, sealed slot",
