@@ -9,9 +9,23 @@ import numpy as np
 import pytest
 
 from agebot_core.checks.collision import CollisionModel
-from agebot_core.checks.supervision import JOG_MARGIN, SAMPLE_TRAVEL, jog_reach, path_collision
+from agebot_core.checks.supervision import (
+    JOG_MARGIN,
+    SAMPLE_TRAVEL,
+    approach,
+    jog_reach,
+    path_collision,
+)
 from agebot_core.kinematics import forward_kinematics, inverse_kinematics
-from agebot_core.planning import Interpolator, Lin, Ptp, compile_program, sample_blocks
+from agebot_core.planning import (
+    Interpolator,
+    IoEvent,
+    Lin,
+    MotionProgram,
+    Ptp,
+    compile_program,
+    sample_blocks,
+)
 from agebot_core.units import joints_from_display
 from server.bus.config import load_cell_config, load_robot_config
 from server.controller.jog import CREEP_FRACTION, Jog, reach_horizon
@@ -147,3 +161,14 @@ def test_sampling_planned_blocks_leaves_them_to_run_as_planned() -> None:
     run = ip.step_many(len(checked.position) + 10)
     assert run.cycles == len(checked.position) - 1
     np.testing.assert_array_equal(run.position, checked.position[1:])
+
+
+def test_a_runs_approach_is_its_first_motion_with_an_exact_stop() -> None:
+    first = Ptp(tuple(HOME), speed=0.3, blend=0.02)
+    program = MotionProgram((IoEvent("gripper", "open"), first, Lin((-1.3, 1.2, 1.7, 1.5708,
+                                                                     0.0, 0.0, 0.0))))
+    found = approach(program)
+    assert found is not None
+    k, alone = found
+    assert k == 1 and alone.segments == (Ptp(tuple(HOME), speed=0.3),)
+    assert approach(MotionProgram((IoEvent("gripper", "open"),))) is None

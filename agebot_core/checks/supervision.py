@@ -19,19 +19,23 @@ than the margin.
 **Moves.** :func:`path_collision` runs a planned move's samples against the cell: a move whose
 path would make a body touch a wall is refused before it starts (where the robot already
 overlaps a wall, a move that goes no deeper is allowed).
+
+**Recipe runs.** A recipe's check covers its path from where it was checked; every target is
+fixed, so a run from elsewhere differs only in its first motion. :func:`approach` is that
+motion with an exact stop at its target, which the run checks as a move before it starts.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from agebot_core.checks.collision import CollisionModel
 from agebot_core.frames import Frame, x_from_mcs, x_to_mcs
 from agebot_core.kinematics import forward_kinematics, inverse_kinematics_codes
-from agebot_core.planning import ProgramSamples
+from agebot_core.planning import Circ, Lin, MotionProgram, Nurbs, ProgramSamples, Ptp
 
 JOG_MARGIN = 0.01
 """Default closest approach of a jog to the cell [m]."""
@@ -134,3 +138,13 @@ def path_collision(model: CollisionModel, samples: ProgramSamples, dt: float = 0
         return None
     first = min(contacts, key=lambda c: c.first_sample)
     return f"{first.message()} at t = {first.first_sample * PATH_EVERY * dt:.2f} s into the move"
+
+
+def approach(program: MotionProgram) -> tuple[int, MotionProgram] | None:
+    """The index of ``program``'s first motion and that motion alone, with an exact stop at
+    its target: the part of a run whose path depends on where the robot stands. None: the
+    program does not move."""
+    for k, seg in enumerate(program.segments):
+        if isinstance(seg, Ptp | Lin | Circ | Nurbs):
+            return k, MotionProgram((replace(seg, blend=0.0),))
+    return None

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from agebot_core.checks import check_recipe
+from agebot_core.checks.supervision import approach
 from agebot_core.frames import Cell
 from agebot_core.params import RobotParams
 from agebot_core.planning import MotionProgram, compile_program
@@ -256,6 +257,7 @@ class RecipeService:
         holder = payload["_holder"]
         step_mode = flag(payload, "step_mode")
         stored, compiled, lines = self._compile(name)
+        self._check_approach(name, compiled, lines)
         run_id = self.store.start_run(name, stored.sha256, who=holder,
                                       detail={"step_mode": step_mode})
         self.store.audit("run", who=holder, detail={"recipe": name, "run": run_id})
@@ -282,6 +284,20 @@ class RecipeService:
             raise ApiError(f"recipe {name!r} {motion.outcome}: {motion.error}", run=result)
         return {"run": run_id, "outcome": "completed", "cycle_time_s": result.get(
             "cycle_time_s"), "chambers": motion.meta.get("chamber_times", {})}
+
+    def _check_approach(self, name: str, compiled: CompiledRecipe, lines: dict[str, int]) -> None:
+        """Refuse a run whose first motion, from where the robot stands, would collide (the
+        recipe's check covers the rest of its path)."""
+        found = approach(compiled.program())
+        if found is None:
+            return
+        k, first = found
+        item = compiled.items[k]
+        line = f", line {lines[item.path]}" if item.path in lines else ""
+        self.ctl.compile(first, compiled.params,
+                         refused=f"recipe {name!r} refused: its first motion "
+                         f"({item.path}.{getattr(item, 'kind', 'motion')}{line}) from where the "
+                         "robot stands")
 
     def _start(self, compiled: CompiledRecipe, program: MotionProgram, name: str, holder: str,
                run_id: int, first_item: int, lines: dict[str, int] | None = None) -> Any:

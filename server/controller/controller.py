@@ -1086,11 +1086,12 @@ class Controller:
             self.jog.halt()
         return {"jogging": self._busy() and self.motion is not None and self.motion.kind == "jog"}
 
-    def compile(self, program: MotionProgram, params: RobotParams | None = None
-                ) -> tuple[Any, np.ndarray, np.ndarray]:
+    def compile(self, program: MotionProgram, params: RobotParams | None = None,
+                refused: str = "move refused") -> tuple[Any, np.ndarray, np.ndarray]:
         """Plan ``program`` from the commanded position (call outside the loop thread).
 
-        ``params`` replaces the robot parameters for planning (a recipe's tool).
+        ``params`` replaces the robot parameters for planning (a recipe's tool); ``refused``
+        begins the message of a path that collides.
 
         Returns:
             ``(blocks, end, start)`` for :meth:`cmd_execute`.
@@ -1106,7 +1107,7 @@ class Controller:
         model = self.collision if params is None else CollisionModel.for_cell(self.cell, p)
         why = path_collision(model, sample_blocks(blocks, end, start, p, DT))
         if why is not None:
-            raise ControllerError(f"move refused: {why}")
+            raise ControllerError(f"{refused}: {why}")
         return blocks, end, start
 
     def planning_start(self) -> np.ndarray:

@@ -1,5 +1,6 @@
 """Jogs against the real cell's walls: a held jog halts before the wall, says why in the state,
-and a jog away from it moves (a real-time cell: controller, seven drive processes, Zenoh)."""
+and a jog away from it moves; a move or a recipe run whose path would collide is refused (a
+real-time cell: controller, seven drive processes, Zenoh)."""
 
 from __future__ import annotations
 
@@ -23,15 +24,31 @@ ABOVE_ENTRY_WALL = (210.0, 0.0, 80.0, 10.0, 63.6387, 63.6387, 63.6387)
 """Joints [mm, deg] with the wrist over the load station's entry wall, 0.1 m above it."""
 
 
+OVER_RINSING = """\
+recipe: over-rinsing
+units: {length: mm, angle: deg}
+tool: {name: gripper, z: 120}
+steps:
+  - ptp: {to: {frame: PCS, pcs: rinsing, X: [0, 150, 0, 90, 0, 0, 0]}, speed: 50%}
+"""
+"""A recipe of one PTP to over the rinsing chamber: clear from over the load station, through
+the washing chamber's exit wall from low in the washing chamber."""
+
+
 @pytest.fixture(scope="module")
-def robot(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Agebot]:
+def cell(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cell]:
     cell = Cell(Path(tmp_path_factory.mktemp("jog-guard")))
     try:
         cell.wait_ready(60.0).close()
-        with cell.operator("jogger") as r:
-            yield r
+        yield cell
     finally:
         cell.stop()
+
+
+@pytest.fixture(scope="module")
+def robot(cell: Cell) -> Iterator[Agebot]:
+    with cell.operator("jogger") as r:
+        yield r
 
 
 def _clearance(state: dict) -> float:
@@ -85,3 +102,29 @@ def test_a_move_through_a_wall_is_refused_before_it_moves(robot: Agebot) -> None
     after = robot.state()
     assert after["state"] == "standby"
     assert max(abs(a - b) for a, b in zip(after["joints"], before["joints"], strict=True)) < 0.05
+
+
+def test_a_recipe_whose_first_motion_from_here_collides_is_refused_before_it_moves(
+        cell: Cell, robot: Agebot) -> None:
+    # last in this module: once an engineer is added, anonymous clients are viewers
+    robot.move_ptp(ABOVE_ENTRY_WALL, speed=0.5)
+    robot.release()
+    with cell.operator("commissioner", role="engineer") as eng:
+        report = eng.upload_recipe(OVER_RINSING)["check"]
+        assert report["ok"], report  # checked from over the load station: clear
+        eng.move_ptp([-1300.0, 1300.0, 1700.0, 90.0, 0.0, 0.0, 0.0], frame="MCS")
+        eng.move_lin([-1300.0, 850.0, 1700.0, 90.0, 0.0, 0.0, 0.0], speed=200.0)
+        before = eng.state()
+        runs = len(eng.recipe_runs())
+        with pytest.raises(AgebotApiError, match=(
+                r"recipe 'over-rinsing' refused: its first motion \(steps\[0\]\.ptp, line 5\) "
+                r"from where the robot stands: collision: platform hits washing exit wall "
+                r"\(.*\), overlap .* mm at t = .* s into the move")):
+            eng.run_recipe("over-rinsing")
+        after = eng.state()
+        assert after["state"] == "standby" and len(eng.recipe_runs()) == runs
+        assert max(abs(a - b) for a, b in zip(after["joints"], before["joints"],
+                                              strict=True)) < 0.05
+        # from over the washing chamber the same run goes
+        eng.move_lin([-1300.0, 1300.0, 1700.0, 90.0, 0.0, 0.0, 0.0], speed=200.0)
+        assert eng.run_recipe("over-rinsing", wait=True, timeout=60.0)["outcome"] == "completed"
