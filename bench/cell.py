@@ -39,10 +39,12 @@ def _rt_loop(seconds: float = 10.0) -> list[dict]:
             first: list[float] = []
             sub = robot.subscribe_state(lambda s: first.append(time.perf_counter())
                                         if abs(s["joint_velocities"][0]) > 1.0 else None)
+            robot.set_mode("t1")  # jogging is a T1 function
             t_press = time.perf_counter()
             with robot.jog("d1", 0.5):
                 time.sleep(0.4)
             sub.close()
+            robot.set_mode("auto")  # the moves below at their programmed speed
             latency_ms = (first[0] - t_press) * 1e3 if first else None
             time.sleep(0.6)
             s0 = robot.state()

@@ -517,8 +517,8 @@ def _presses(page: Any, robot: Any, rec: _Recorder, timing: _HmiTiming) -> dict[
 
 
 def _lift_clear_of_the_walls(robot: Any) -> None:
-    """Move to :data:`CLEAR_POSE` (d1 then jogs along the whole belt) and give control back;
-    from home a d1 jog halts at the load station's entry wall after 48 mm."""
+    """Move to :data:`CLEAR_POSE` (d1 then jogs along the whole belt), switch to T1 (where the
+    HMI's jogs run) and give control back."""
     robot.login(*USER)
     robot.acquire()
     try:
@@ -527,6 +527,7 @@ def _lift_clear_of_the_walls(robot: Any) -> None:
         if robot.state()["state"] == "disabled":
             robot.enable()
         robot.move_ptp(CLEAR_POSE, speed=0.5)
+        robot.set_mode("t1")
     finally:
         robot.release()
 

@@ -252,10 +252,12 @@ def _latency_rows(tries: int = 3) -> list[dict[str, Any]]:
                 moves.append(probe.wait(t0))
                 robot.wait_motion(motion["motion_id"])
                 time.sleep(0.5)
+                robot.set_mode("t1")  # jogging is a T1 function
                 t0 = probe.arm()
                 with robot.jog("d1", -0.3 if k % 2 == 0 else 0.3):
                     jogs.append(probe.wait(t0, 5.0))
                 time.sleep(1.0)
+                robot.set_mode("auto")
             robot.close()
         finally:
             if probe is not None:

@@ -1,10 +1,10 @@
-"""Take control, enable, jog d1 back towards the belt's start for half a second (hold-to-run),
-release, then jog it forward as long: the robot ends about where it started.
+"""Take control, enable, switch to T1, jog d1 back towards the belt's start for half a second
+(hold-to-run), release, then jog it forward as long: the robot ends about where it started.
 
-Every jog is supervised against the cell: from home (the drives' start pose) the wrist's
-platform passes 41 mm over the load station's entry wall, so a jog forward along the belt
-halts 10 mm before that wall ("jog halted 10 mm before load entry wall: platform"). Back
-towards the belt's start nothing is in the way, and forward again it stops where it began.
+Jogging is a T1 function (manual reduced speed: no point of the robot passes 250 mm/s); the
+cell starts in AUTO, where it refuses jogs. Every jog is supervised against the cell: it
+slows near a wall and halts 10 mm before it ("jog halted 10 mm before load entry wall:
+part"). From home (the drives' start pose) the gripper clears every wall along the belt.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ with robot:
         robot.reset()
     if robot.state()["state"] == "disabled":
         robot.enable()
+    robot.set_mode("t1")
     start = robot.state()["joints"][0]
     with robot.jog("d1", -0.4):  # renewed every 50 ms while inside the block
         time.sleep(0.5)

@@ -2,7 +2,8 @@
 
 By default it runs the example ``rinse-dry``, which the cell keeps in its store, checked
 (the operator role: anonymous on a local cell without users). ``--recipe FILE`` uploads a
-recipe first, which needs the engineer role (``--user``).
+recipe first, which needs the engineer role (``--user``). A recipe runs in AUTO, the mode the
+cell starts in; the script switches to it in case an operator left the cell in T1.
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ with robot:
         robot.reset()
     if robot.state()["state"] == "disabled":
         robot.enable()
+    robot.set_mode("auto")
     run = robot.run_recipe(name, timeout=300.0)["run"]  # planning takes seconds
     shown = None
     while True:

@@ -39,6 +39,10 @@ LEASE_RENEW_S = 0.25
 """How often a held control lease is renewed [s]."""
 
 
+MOVE_WAIT_S = 60.0
+"""How long a waited move waits for its end by default [s] (a T1 move is slow)."""
+
+
 class AgebotApiError(RuntimeError):
     """The cell refused a request (the message says why) or did not answer."""
 
@@ -242,6 +246,11 @@ class Agebot:
         """Speed override 0..100 %."""
         return self.call("override", value=percent)
 
+    def set_mode(self, mode: str) -> dict[str, Any]:
+        """Operating mode ``"auto"`` or ``"t1"`` (at rest; jogs need T1, recipes AUTO or
+        step mode)."""
+        return self.call("mode", mode=mode)
+
     # -- jog ------------------------------------------------------------------------------
     def jog_renew(self, axis: str, velocity: float, frame: str = "ACS",
                   pcs: str | None = None) -> dict[str, Any]:
@@ -286,7 +295,10 @@ class Agebot:
 
     # -- moves ----------------------------------------------------------------------------
     def move(self, **request: Any) -> dict[str, Any]:
-        """Raw ``move`` request (see docs/api.md)."""
+        """Raw ``move`` request (see docs/api.md); a waited one waits up to
+        :data:`MOVE_WAIT_S` unless it says its own ``timeout``."""
+        if request.get("wait") and request.get("timeout") is None:
+            request["timeout"] = MOVE_WAIT_S
         return self.call("move", **request)
 
     def move_ptp(self, target: Sequence[float] | str, frame: str = "ACS", pcs: str | None = None,

@@ -245,6 +245,20 @@ def segment_box_distance(a: np.ndarray, b: np.ndarray, lo: np.ndarray,
     return np.sqrt(np.maximum(np.min(f, axis=-1), 0.0))
 
 
+def nearest_pair(a: np.ndarray, b: np.ndarray, radius: float, lo: np.ndarray, hi: np.ndarray,
+                 samples: int = 65) -> tuple[np.ndarray, np.ndarray]:
+    """The nearest points of a capsule (segment ``a-b`` (3,), ``radius``) and a box [m]: its
+    surface point towards the box and the box's point, from ``samples`` points along the
+    segment (for a mark in the 3D view, within a 64th of the segment)."""
+    t = np.linspace(0.0, 1.0, samples)[:, None]
+    along = np.asarray(a, dtype=float) + t * (np.asarray(b, dtype=float) - np.asarray(a))
+    on_box = np.clip(along, lo, hi)
+    gap = np.linalg.norm(along - on_box, axis=1)
+    k = int(np.argmin(gap))
+    towards = (on_box[k] - along[k]) / gap[k] if gap[k] > 0.0 else np.zeros(3)
+    return along[k] + radius * towards, on_box[k]
+
+
 @dataclass(frozen=True)
 class Contact:
     """The closest approach of one body to one obstacle over a trajectory."""
@@ -301,6 +315,10 @@ class CollisionModel:
         """(bodies, obstacles): False for a body exempt from a box."""
         return np.array([[name not in o.exempt for o in self.obstacles] for name in BODY_NAMES],
                         dtype=bool).reshape(len(BODY_NAMES), len(self.obstacles))
+
+    def radius(self, body: int) -> float:
+        """Radius [m] of body ``body`` of :data:`BODY_NAMES`."""
+        return float(self._r[body])
 
     def clearances(self, theta: np.ndarray, wrist: np.ndarray | None = None) -> np.ndarray:
         """Clearance [m] of every body to every obstacle, shape (n, bodies, obstacles).
@@ -384,6 +402,7 @@ __all__ = [
     "body_radii",
     "cell_obstacles",
     "cell_structures",
+    "nearest_pair",
     "robot_capsules",
     "segment_box_distance",
 ]

@@ -20,6 +20,13 @@ than the margin.
 path would make a body touch a wall is refused before it starts (where the robot already
 overlaps a wall, a move that goes no deeper is allowed).
 
+**Speeds in T1.** In manual reduced speed every point of the robot's bodies stays at or under
+the manual speed (250 mm/s). :func:`point_gains` gives, per joint, how fast the fastest point
+of the bodies (the capsules' end points: the links' joints, the wrist, the TCP, the part's
+centre) moves per unit of that joint's speed; ``sum_j gain_j |qd_j|`` bounds every point's
+speed (the triangle inequality over the joints' contributions). A motion's gains are their
+largest over its path (:func:`motion_gains`), so one dot product per cycle supervises it.
+
 **Recipe runs.** A recipe's check covers its path from where it was checked; every target is
 fixed, so a run from elsewhere differs only in its first motion. :func:`approach` is that
 motion with an exact stop at its target, which the run checks as a move before it starts.
@@ -32,9 +39,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from agebot_core.checks.collision import CollisionModel
+from agebot_core.checks.collision import BODY_NAMES, CollisionModel, nearest_pair, robot_capsules
 from agebot_core.frames import Frame, x_from_mcs, x_to_mcs
 from agebot_core.kinematics import forward_kinematics, inverse_kinematics_codes
+from agebot_core.params import RobotParams
 from agebot_core.planning import Circ, Lin, MotionProgram, Nurbs, ProgramSamples, Ptp
 
 JOG_MARGIN = 0.01
@@ -49,6 +57,11 @@ X_STEP = (0.002, 0.002, 0.002, 0.001, 0.005, 0.005, 0.005)
 within 0.4 m of the wrist centre."""
 
 
+JOG_GAIN_EVERY = 5
+"""A jog's speed gains are taken at every this many samples of its line (10 mm of body
+motion apart at most) and at its end."""
+
+
 @dataclass(frozen=True)
 class JogReach:
     """How far a jog of one coordinate may go."""
@@ -58,11 +71,22 @@ class JogReach:
     halt: str | None
     """Why a jog stands at the limit (``"jog halted 10 mm before washing near wall: link L3
     (O2-O3)"``); None: nothing blocks within the scanned horizon, the limit is the horizon."""
+    speed_limit: float | None = None
+    """The most any body point may move [m/s] (T1), or None: unlimited."""
+    gains: np.ndarray | None = None
+    """With a speed limit: :func:`point_gains` (7,) over the scanned line."""
+    speed_cap: float | None = None
+    """With a speed limit: the coordinate's speed [m/s or rad/s] at which the bound of
+    :func:`speed_bound` with :attr:`gains` reaches the limit along the line."""
+    pair: tuple[tuple[float, ...], tuple[float, ...]] | None = None
+    """With a halt: the body's surface point and the obstacle's point nearest each other
+    where the jog stands [m, MCS], for the 3D view's mark."""
 
 
 def jog_reach(model: CollisionModel, theta: np.ndarray, frame: str, axis: int,
               direction: float, horizon: float, margin: float = JOG_MARGIN,
-              pcs: Frame | None = None, elbow: int = 1) -> JogReach:
+              pcs: Frame | None = None, elbow: int = 1,
+              speed_limit: float | None = None) -> JogReach:
     """The farthest value the jogged coordinate may reach from joints ``theta``.
 
     Args:
@@ -75,9 +99,10 @@ def jog_reach(model: CollisionModel, theta: np.ndarray, frame: str, axis: int,
             the horizon when nothing blocks before.
         margin: closest approach allowed [m].
         elbow: the elbow of a Cartesian jog's IK.
+        speed_limit: the most any body point may move [m/s] (T1), or None.
 
     Returns:
-        The limit, with what blocks there.
+        The limit, with what blocks there (and the speed cap when ``speed_limit`` is given).
     """
     sign = 1.0 if direction > 0 else -1.0
     th0 = np.asarray(theta, dtype=float).reshape(7)
@@ -101,6 +126,15 @@ def jog_reach(model: CollisionModel, theta: np.ndarray, frame: str, axis: int,
         bad = np.flatnonzero(status != 0)
         valid = int(bad[0]) if bad.size else n
         samples, wrist = samples[:valid], x_mcs[:valid, 4:7]
+    gains = cap = None
+    if speed_limit is not None:
+        line = np.vstack([th0[None], samples])
+        sparse = np.vstack([line[::JOG_GAIN_EVERY], line[-1:]])
+        gains = GAIN_MARGIN * point_gains(model.params, sparse).max(axis=0)
+        # joint speeds per unit of the coordinate's speed, between neighbouring samples
+        rates = np.abs(np.diff(line, axis=0)) / step if line.shape[0] > 1 else np.eye(7)[[axis]]
+        per_unit = float(np.max(rates @ gains)) if frame != "ACS" else float(gains[axis])
+        cap = speed_limit / max(per_unit, 1e-9)
     here = float(model.min_clearance(th0[None])[0])
     threshold = min(margin + SAMPLE_TRAVEL, here - 1e-6)
     contacts = model.contacts(samples, wrist, threshold=threshold) if valid else []
@@ -108,10 +142,16 @@ def jog_reach(model: CollisionModel, theta: np.ndarray, frame: str, axis: int,
         first = min(contacts, key=lambda c: c.first_sample)
         k = first.first_sample
         limit = start + (float(offsets[k - 1]) if k > 0 else 0.0)
+        stand = th0 if k == 0 else samples[k - 1]
+        ends = robot_capsules(stand[None], model.params)
+        body = BODY_NAMES.index(first.body)
+        near, far = nearest_pair(ends[0][0, body], ends[1][0, body], model.radius(body),
+                                 np.array(first.obstacle.lo), np.array(first.obstacle.hi))
         return JogReach(limit, f"jog halted {margin * 1e3:.0f} mm before "
-                        f"{first.obstacle.name}: {first.body}")
+                        f"{first.obstacle.name}: {first.body}", speed_limit, gains, cap,
+                        (tuple(near.tolist()), tuple(far.tolist())))
     # past a pose the IK cannot reach the jog stops on its own, saying why
-    return JogReach(start + float(offsets[-1]), None)
+    return JogReach(start + float(offsets[-1]), None, speed_limit, gains, cap)
 
 
 PATH_EVERY = 2
@@ -148,3 +188,57 @@ def approach(program: MotionProgram) -> tuple[int, MotionProgram] | None:
         if isinstance(seg, Ptp | Lin | Circ | Nurbs):
             return k, MotionProgram((replace(seg, blend=0.0),))
     return None
+
+
+GAIN_STEP = 1e-5
+"""Finite-difference step of :func:`point_gains` [m or rad]."""
+GAIN_MARGIN = 1.02
+"""Factor on gains taken over sampled poses, for the poses between the samples [-]."""
+GAIN_EVERY = 20
+"""A motion's gains are taken every this many of its 2 kHz samples (10 ms)."""
+
+
+def point_gains(params: RobotParams, theta: np.ndarray) -> np.ndarray:
+    """Speed of the fastest body point per unit speed of each joint, at joints ``theta``.
+
+    Args:
+        params: robot parameters (``params.tool`` places the TCP and the part).
+        theta: joints [m, rad], shape (n, 7).
+
+    Returns:
+        Shape (n, 7) [m/s per m/s or per rad/s]: the largest ``|dp/dq_j|`` over the
+        capsules' end points (forward differences).
+    """
+    th = np.asarray(theta, dtype=float).reshape(-1, 7)
+    n = th.shape[0]
+    poses = np.repeat(th[:, None, :], 8, axis=1)
+    poses[:, 1:, :] += GAIN_STEP * np.eye(7)
+    a, b = robot_capsules(poses.reshape(-1, 7), params)
+    points = np.concatenate([a, b], axis=1).reshape(n, 8, -1, 3)
+    moved = np.linalg.norm(points[:, 1:] - points[:, :1], axis=-1) / GAIN_STEP
+    return np.asarray(moved.max(axis=-1))
+
+
+def speed_bound(gains: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+    """Bound on every body point's speed [m/s] for joint speeds ``velocity`` (..., 7) [m/s,
+    rad/s] with ``gains`` (7,) from :func:`point_gains`."""
+    return np.asarray(np.abs(velocity) @ gains)
+
+
+def motion_gains(params: RobotParams, samples: ProgramSamples) -> np.ndarray:
+    """The gains (7,) that bound a planned motion's point speeds all along its path: the
+    largest of :func:`point_gains` over its samples, with :data:`GAIN_MARGIN`."""
+    positions = samples.position[::GAIN_EVERY]
+    if positions.shape[0] == 0:
+        return np.zeros(7)
+    return GAIN_MARGIN * point_gains(params, np.vstack([positions, samples.position[-1:]])
+                                     ).max(axis=0)
+
+
+def scaled(program: MotionProgram, factor: float) -> MotionProgram:
+    """``program`` with every motion's speed times ``factor`` (0, 1]: a PTP is the same move,
+    only slower (ruckig scales its velocity, acceleration and jerk); a CP move's programmed
+    TCP speed is lowered."""
+    return MotionProgram(tuple(replace(seg, speed=seg.speed * factor)
+                               if isinstance(seg, Ptp | Lin | Circ | Nurbs) else seg
+                               for seg in program.segments))

@@ -32,6 +32,7 @@ from agebot_core.recipe.compiler import CompiledRecipe, compile_recipe
 from server.api.service import EncodedJson
 from server.api.validate import ApiError, flag, number, text
 from server.bus.realtime import background_worker, release_free_memory
+from server.controller.controller import Planned
 from server.controller.trace import (
     TRACE_BUDGET_MB,
     TRACE_KEEP_RUNS,
@@ -256,6 +257,9 @@ class RecipeService:
         name = text(payload, "name", max_length=64)
         holder = payload["_holder"]
         step_mode = flag(payload, "step_mode")
+        if self.ctl.mode == "t1" and not step_mode:
+            raise ApiError("recipes/run refused: the cell is in T1: a recipe runs in AUTO, or "
+                           "step by step in T1 (step_mode true)")
         stored, compiled, lines = self._compile(name)
         self._check_approach(name, compiled, lines)
         run_id = self.store.start_run(name, stored.sha256, who=holder,
@@ -302,11 +306,15 @@ class RecipeService:
     def _start(self, compiled: CompiledRecipe, program: MotionProgram, name: str, holder: str,
                run_id: int, first_item: int, lines: dict[str, int] | None = None) -> Any:
         ctl = self.ctl
-        # Targets and reach only (milliseconds): the controller's window planner plans the
-        # feed tables ahead of the motion, which starts at once
-        start = ctl.planning_start()
-        blocks, end = compile_program(program, start, compiled.params, plan_first=False)
-        planned = (blocks, end, start)
+        if ctl.mode == "t1":  # a step: planned whole, checked and slowed as a T1 move
+            planned = ctl.compile(program, compiled.params, refused=f"recipe {name!r} step "
+                                  f"{first_item} refused")
+        else:
+            # Targets and reach only (milliseconds): the controller's window planner plans
+            # the feed tables ahead of the motion, which starts at once
+            start = ctl.planning_start()
+            blocks, end = compile_program(program, start, compiled.params, plan_first=False)
+            planned = Planned(blocks, end, start)
         # (recipe path, chamber, line in the recipe's text) of each item
         items = [(getattr(item, "path", ""), item.chamber, (lines or {}).get(item.path))
                  for item in compiled.items]

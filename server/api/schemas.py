@@ -39,7 +39,7 @@ DRIVE = _obj({
 })
 STATE = _obj({
     "schema": {"const": "agebot.state/1"}, "t": NUM, "robot_id": STR,
-    "mode": {"enum": ["auto", "manual"]},
+    "mode": {"enum": ["auto", "t1"]},
     "state": {"enum": ["disabled", "standby", "moving", "stopping", "error_stop", "estop"]},
     "units": _obj({"length": {"const": "mm"}, "angle": {"const": "deg"}, "time": {"const": "s"}},
                   ["length", "angle", "time"]),
@@ -54,6 +54,9 @@ STATE = _obj({
     "deadline_misses": INT,
     "io": {"type": "object", "additionalProperties": BOOL},
     "io_forced": {"type": "array", "items": STR},
+    "jog_message": NULLABLE_STR,
+    "jog_pair_mm": {"oneOf": [{"type": "null"},
+                              {"type": "array", "items": VEC3, "minItems": 2, "maxItems": 2}]},
     "line": _obj({"cycles": INT, "parts_per_hour": NULLABLE_NUM,
                   "part": {"enum": ["none", "load", "gripper", "unload"]}}),
 }, ["schema", "t", "robot_id", "mode", "state", "units", "joints", "joint_velocities", "X",
@@ -91,6 +94,7 @@ REPLIES: dict[str, dict[str, Any]] = {
     "stop": _ok({"state": STR}),
     "estop": _ok({"state": {"const": "estop"}}),
     "override": _ok({"override": {"type": "number", "minimum": 0, "maximum": 1}}),
+    "mode": _ok({"mode": {"enum": ["auto", "t1"]}}),
     "jog": _ok({"jogging": BOOL}, []),
     "move": _ok({"motion_id": STR}),
     "control/acquire": _ok({"holder": STR, "lease": STR, "ttl_s": NUM}),

@@ -45,7 +45,7 @@ from server.api.validate import (
 )
 from server.bus import codecs, keys
 from server.bus.realtime import leave_realtime_class
-from server.controller.controller import Controller, ControllerError
+from server.controller.controller import MODES, Controller, ControllerError
 from server.roles import ROLES, Role
 from server.store import NAME_PATTERN, Store, StoreError
 
@@ -151,6 +151,7 @@ class ApiService:
             "disable": (self.v_disable, True, "operator"),
             "reset": (self.v_reset, True, "operator"),
             "override": (self.v_override, True, "operator"),
+            "mode": (self.v_mode, True, "operator"),
             "jog": (self.v_jog, True, "operator"), "move": (self.v_move, True, "operator"),
             "trace/record": (self.v_trace_record, True, "operator"),
             "drives/restart": (self.v_drive_restart, True, "operator"),
@@ -302,6 +303,15 @@ class ApiService:
         value = number(payload, "value", low=0.0, high=100.0, unit="%")
         return dict(self.ctl.call(lambda: self.ctl.cmd_override(value / 100.0)))
 
+    def v_mode(self, payload: dict[str, Any]) -> dict[str, Any]:
+        mode = text(payload, "mode", max_length=8)
+        if mode not in MODES:
+            raise ApiError(f"mode = {mode!r} must be one of {', '.join(MODES)}")
+        who = payload["_who"] or "unknown"
+        result = dict(self.ctl.call(lambda: self.ctl.cmd_mode(mode, who)))
+        self.store.audit("mode", who=who, detail={"mode": mode})
+        return result
+
     # -- jog and move -----------------------------------------------------------------------
     def _pcs(self, name: str | None) -> Frame | None:
         if name is None:
@@ -325,9 +335,12 @@ class ApiService:
         index = axis_index(frame, payload.get("axis"))
         pcs = self._pcs(pcs_name)
         if payload.get("step") is not None:
+            self.ctl.require_jog_mode()
             request = moves.jog_step_request(payload, frame, index, pcs_name, self.p)
             return self._run_move(request, holder)
         velocity = number(payload, "velocity", low=-1.0, high=1.0, unit="of the jog maximum")
+        if velocity != 0.0:
+            self.ctl.require_jog_mode()
         reach = self.ctl.jog_reach(frame, index, velocity, pcs)  # here, not in the loop
         result = self.ctl.call(lambda: self.ctl.cmd_jog(frame, index, velocity, pcs, holder,
                                                         reach))

@@ -25,9 +25,12 @@ tcp:                 # CP limits of the TCP, and the manual-mode (T1) speed limi
   max_acceleration: 4000.0
   max_jerk: 40000.0
   manual_velocity: 250.0
-tool: {x: 0.0, y: 0.0, z: 0.0, alpha: 0.0, beta: 0.0, gamma: 0.0}
-# where the simulated drives start: arm folded over the belt start, wrist pointing down
-home: {d1: 100.0, th1: 0.0, th2: 90.0, th3: 0.0, l1: 63.6387, l2: 63.6387, l3: 63.6387}
+# the mounted gripper: the TCP 120 mm along the platform's z (the example recipes' tool too);
+# the collision model hangs the gripper and a part there, the HMI draws it
+tool: {x: 0.0, y: 0.0, z: 120.0, alpha: 0.0, beta: 0.0, gamma: 0.0}
+# where the simulated drives start: over the belt's start, wrist pointing down at y = 1139 mm,
+# high enough that the gripper and its part clear every wall along the whole belt (59 mm)
+home: {d1: 100.0, th1: 0.0, th2: 80.0, th3: 10.0, l1: 63.6387, l2: 63.6387, l3: 63.6387}
 # Simulated servo drives (server/drives/params.py has the same defaults and every key's meaning).
 # Motor side in SI: inertia kg m^2, torque N m, current A, voltage V, resistance Ohm, inductance H,
 # friction N m s/rad and N m, speeds rad/s. Load side: load_inertia kg m^2 (rotary) or kg (linear,

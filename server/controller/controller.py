@@ -33,12 +33,19 @@ from collections.abc import Callable, Iterable
 from concurrent.futures import Future
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from agebot_core.checks.collision import CollisionModel
-from agebot_core.checks.supervision import JogReach, jog_reach, path_collision
+from agebot_core.checks.supervision import (
+    JogReach,
+    jog_reach,
+    motion_gains,
+    path_collision,
+    scaled,
+    speed_bound,
+)
 from agebot_core.frames import Cell, Frame
 from agebot_core.kinematics import (
     PMObserver,
@@ -136,6 +143,28 @@ _HOLDING = (codecs.DriveState.OPERATION_ENABLED, codecs.DriveState.QUICK_STOP_AC
             codecs.DriveState.FAULT_REACTION_ACTIVE)
 """Drive states in which the drive holds its axis on the command (powered)."""
 
+MODES = ("auto", "t1")
+"""Operating modes: ``auto`` runs recipes and moves at their programmed speeds and refuses
+jogs; ``t1`` (manual reduced speed) jogs, moves and steps recipes with every point of the
+robot at or under the manual speed (``tcp.manual_velocity``)."""
+T1_TOLERANCE = 0.01
+"""The T1 supervision stops a motion whose speed bound exceeds the manual speed by this share
+(numerical slack of a bound the motion was planned to keep) [-]."""
+T1_PLAN_TRIES = 4
+"""Re-plans, each slower, a T1 move may take to keep under the manual speed."""
+T1_PLAN_SLACK = 0.98
+"""Each T1 re-plan aims this much under the manual speed [-]."""
+
+
+class Planned(NamedTuple):
+    """A program planned from a start pose, for :meth:`Controller.cmd_execute`."""
+
+    blocks: Any
+    end: np.ndarray
+    start: np.ndarray
+    gains: np.ndarray | None = None
+    """T1: the speed gains (7,) that bound its point speeds (``motion_gains``)."""
+
 
 class CellState(StrEnum):
     """Controller states of the public contract."""
@@ -212,7 +241,10 @@ class Controller:
         self._stop_requested = False
         self.observer = PMObserver(params, dt=DT)
         self.override = 1.0
-        self.manual = False
+        self.mode = "auto"
+        """Operating mode, one of :data:`MODES` (docs/controller.md "Operating modes")."""
+        self._speed_gains: np.ndarray | None = None
+        """T1: the speed gains of the motion or jog that runs (``speed_bound``)."""
         self.alarms: list[Alarm] = []
         self._underruns: deque[tuple[float, list[int | None]]] = deque()
         """(time, each drive's missed-sample count) while moving, over the overload window;
@@ -487,6 +519,8 @@ class Controller:
             samples[k, :, 2] = self.cmd_acc
             self.sample += 1
             k += 1
+        if self.mode == "t1" and self.motion is not None:
+            self._supervise_speed(samples[:, :, 1])
         if self.trace is not None:
             self.trace.add((first + np.arange(n)) * DT, samples[:, :, 0])
         self._seq = (self._seq + 1) & 0xFFFFFFFF
@@ -496,6 +530,20 @@ class Controller:
         self.link.send_frame(self._seq, first, first * codecs.SAMPLE_PERIOD_NS, samples)
         self.frames += 1
         return self._seq
+
+    def _supervise_speed(self, velocities: np.ndarray) -> None:
+        """T1: a controlled stop, with an alarm, once a frame's setpoints (velocities (n, 7))
+        would move a point of the robot faster than the manual speed."""
+        limit = self.p.manual_tcp_velocity
+        gains = self._speed_gains
+        bound = float(speed_bound(gains, velocities).max()) if gains is not None else math.inf
+        if bound <= limit * (1.0 + T1_TOLERANCE) or self._stop_requested:
+            return
+        what = (f"a point of the robot would move at {bound * 1e3:.0f} mm/s"
+                if gains is not None else "a motion without a speed bound runs")
+        self.raise_alarm("t1_speed", f"T1 speed supervision: {what}, over the "
+                         f"{limit * 1e3:.0f} mm/s of T1: controlled stop")
+        self._controlled_stop()
 
     def _cycle(self) -> None:
         """One 0.5 ms interpolation cycle."""
@@ -1050,17 +1098,28 @@ class Controller:
         """How far a jog may go from the commanded joints before the robot comes within the
         cell's margin of its walls (call outside the loop thread: a scan costs milliseconds);
         None for a stop."""
-        if velocity == 0.0:
+        if velocity == 0.0 or self.mode != "t1":
             return None
         speed_limit = self.p.manual_tcp_velocity * self.override
         horizon = reach_horizon(self.p, frame, axis, velocity, speed_limit)
         return jog_reach(self.collision, self.cmd.copy(), frame, axis, velocity, horizon,
-                         self.cell.jog_margin, pcs, self.elbow)
+                         self.cell.jog_margin, pcs, self.elbow, self.p.manual_tcp_velocity)
+
+    def require_jog_mode(self) -> None:
+        """Raises ControllerError unless the cell is in T1, where jogs run."""
+        if self.mode != "t1":
+            raise ControllerError("jog refused: the cell is in AUTO, and jogging is a T1 "
+                                  "function (switch the mode to T1 first)")
 
     def cmd_jog(self, frame: str, axis: int, velocity: float, pcs: Frame | None,
                 owner: str, reach: JogReach | None) -> dict[str, Any]:
         """Start or renew a jog; ``reach`` is :meth:`jog_reach`'s for it."""
         self._require_motion_ok("jog")
+        if velocity != 0.0:
+            self.require_jog_mode()
+            if reach is None:
+                raise ControllerError("jog refused: it has no reach (the mode changed): "
+                                      "try again")
         if self.motion is not None and self.motion.kind != "jog":
             raise ControllerError(f"jog refused: motion {self.motion.motion_id} "
                                   f"({self.motion.label}) is running")
@@ -1075,6 +1134,7 @@ class Controller:
                                   "is still running (release it first)")
         self.jog.start(frame, axis, velocity, self.now, self.cmd, self.elbow, pcs,
                        self.p.manual_tcp_velocity * self.override, reach)
+        self._speed_gains = reach.gains if reach is not None else None
         return {"jogging": True, "motion_id": self.motion.motion_id if self.motion else None}
 
     @staticmethod
@@ -1087,28 +1147,55 @@ class Controller:
         return {"jogging": self._busy() and self.motion is not None and self.motion.kind == "jog"}
 
     def compile(self, program: MotionProgram, params: RobotParams | None = None,
-                refused: str = "move refused") -> tuple[Any, np.ndarray, np.ndarray]:
+                refused: str = "move refused") -> Planned:
         """Plan ``program`` from the commanded position (call outside the loop thread).
 
         ``params`` replaces the robot parameters for planning (a recipe's tool); ``refused``
-        begins the message of a path that collides.
-
-        Returns:
-            ``(blocks, end, start)`` for :meth:`cmd_execute`.
+        begins the message of a refusal. In T1 the program's speeds are lowered until no
+        point of the robot moves faster than the manual speed (:func:`motion_gains`).
 
         Raises:
-            ControllerError: while the robot moves, or when the path would make the robot
-                touch the cell (``supervision.path_collision``); PlanningError for a refused
-                program.
+            ControllerError: while the robot moves, when the path would make the robot touch
+                the cell (``supervision.path_collision``), or when T1 cannot slow it enough;
+                PlanningError for a refused program.
         """
         start = self.planning_start()
         p = params or self.p
+        t1 = self.mode == "t1"
         blocks, end = compile_program(program, start, p)
+        samples = sample_blocks(blocks, end, start, p, DT)
         model = self.collision if params is None else CollisionModel.for_cell(self.cell, p)
-        why = path_collision(model, sample_blocks(blocks, end, start, p, DT))
+        why = path_collision(model, samples)
         if why is not None:
             raise ControllerError(f"{refused}: {why}")
-        return blocks, end, start
+        if not t1:
+            return Planned(blocks, end, start)
+        limit = self.p.manual_tcp_velocity
+        gains = motion_gains(p, samples)  # the same path at any speed: the same gains
+        factor = 1.0
+        for _ in range(T1_PLAN_TRIES):
+            peak = float(speed_bound(gains, samples.velocity).max(initial=0.0))
+            if peak <= limit:
+                return Planned(blocks, end, start, gains)
+            factor *= T1_PLAN_SLACK * limit / peak
+            blocks, end = compile_program(scaled(program, factor), start, p)
+            samples = sample_blocks(blocks, end, start, p, DT)
+        raise ControllerError(f"{refused}: in T1 its points would still move at {peak * 1e3:.0f} "
+                              f"mm/s at {factor * 100:.1f} % of its speed, over the "
+                              f"{limit * 1e3:.0f} mm/s of T1")
+
+    def cmd_mode(self, mode: str, by: str) -> dict[str, Any]:
+        """Switch the operating mode (at rest, nothing running)."""
+        if mode not in MODES:
+            raise ControllerError(f"mode = {mode!r} must be one of {', '.join(MODES)}")
+        if self.motion is not None or self._busy():
+            busy = self.motion.label if self.motion else "a jog"
+            raise ControllerError(f"mode refused: {busy} is running (stop it first)")
+        if mode != self.mode:
+            self.mode = mode
+            self._speed_gains = None
+            self.emit("mode", mode=mode, by=by)
+        return {"mode": self.mode}
 
     def planning_start(self) -> np.ndarray:
         """The joints a program is planned from: the commanded position, at rest.
@@ -1120,14 +1207,18 @@ class Controller:
             raise ControllerError("move refused: the robot is moving (stop it first)")
         return self.cmd.copy()
 
-    def cmd_execute(self, compiled: tuple[Any, np.ndarray, np.ndarray], kind: str, label: str,
+    def cmd_execute(self, compiled: Planned, kind: str, label: str,
                     owner: str, **meta: Any) -> Motion:
         """Start a compiled program (see :meth:`compile`)."""
         self._require_motion_ok(kind)
         if self.motion is not None or self._busy():
             busy = self.motion.label if self.motion else "a jog"
             raise ControllerError(f"{kind} refused: {busy} is still running (stop it first)")
-        blocks, end, start = compiled
+        if self.mode == "t1" and compiled.gains is None:
+            raise ControllerError(f"{kind} refused: it was planned for AUTO and the cell is in "
+                                  "T1 now: try again")
+        blocks, end, start = compiled.blocks, compiled.end, compiled.start
+        self._speed_gains = compiled.gains
         self._sync_interp(self.cmd)
         self.interp.load_compiled(blocks, end, start)
         self._windows.start(blocks)
@@ -1241,7 +1332,7 @@ class Controller:
             "schema": "agebot.state/1",
             "t": round(self.now, STATE_DECIMALS),
             "robot_id": self.robot_id,
-            "mode": "manual" if self.manual else "auto",
+            "mode": self.mode,
             "state": self.state.value,
             "units": {"length": "mm", "angle": "deg", "time": "s", "current": "A"},
             "joints": _rounded(joints_to_display(self.act)),
@@ -1256,6 +1347,8 @@ class Controller:
             "enabled": self.state in (CellState.STANDBY, CellState.MOVING, CellState.STOPPING),
             "program": program,
             "jog_message": self.jog.message,
+            "jog_pair_mm": (None if self.jog.pair is None else
+                            [_rounded(np.asarray(pt) * 1e3) for pt in self.jog.pair]),
             "drives": drives,
             "alarms": [a.as_dict() for a in self.alarms],
             "deadline_misses": self.deadline_misses,

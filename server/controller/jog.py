@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig
 
-from agebot_core.checks.supervision import JogReach
+from agebot_core.checks.supervision import JogReach, speed_bound
 from agebot_core.frames import Frame, x_from_mcs, x_to_mcs
 from agebot_core.kinematics import explain_ik, forward_kinematics, inverse_kinematics_codes
 from agebot_core.params import AXIS_NAMES, RobotParams
@@ -83,6 +83,9 @@ class Jog:
         again; else None."""
         self.reach: JogReach | None = None
         """How far the coordinate may go in the jog's direction (None: unsupervised)."""
+        self.pair: tuple[tuple[float, ...], tuple[float, ...]] | None = None
+        """While :attr:`message` is the cell's halt: the body's and the obstacle's nearest
+        points where the jog stands [m, MCS] (``JogReach.pair``)."""
         self.frame = "MCS"
         self.axis = 0
         self.pcs: Frame | None = None
@@ -123,7 +126,10 @@ class Jog:
             inp.max_velocity = [float(self.p.max_velocity[axis]) if frame == "ACS" else 10.0]
             inp.max_acceleration, inp.max_jerk = [acc], [jerk]
             self.active = True
-        self._target = velocity * top_speed(self.p, frame, axis, speed_limit)
+        target = velocity * top_speed(self.p, frame, axis, speed_limit)
+        if reach is not None and reach.speed_cap is not None:
+            target = float(np.clip(target, -reach.speed_cap, reach.speed_cap))
+        self._target = target
         self._deadline = now + JOG_HOLD_S
         self.reach = reach
 
@@ -140,6 +146,7 @@ class Jog:
             self._target = target = 0.0
         if target != 0.0:
             self.message = None  # it moves (again): what stopped the last one is past
+            self.pair = None
             target = self._slowed(target)
         inp.target_velocity = [target]
         inp.target_acceleration = [0.0]
@@ -163,6 +170,9 @@ class Jog:
             return
         step = theta - self.position
         ratio = float(np.max(np.abs(step) / (self.p.max_velocity * 0.5 * self.dt)))
+        r = self.reach
+        if r is not None and r.gains is not None and r.speed_limit is not None:
+            ratio = max(ratio, float(speed_bound(r.gains, step)) / (r.speed_limit * self.dt))
         if ratio > 1.0:  # near a singularity: shorten the step and slow the ramp
             inp.current_velocity = [speed / ratio]
             inp.current_acceleration = [0.0]
@@ -213,7 +223,7 @@ class Jog:
                              or (target < 0 and c - brake <= r.limit)):
             return False
         if r.halt is not None:
-            self.message = r.halt
+            self.message, self.pair = r.halt, r.pair
         return True
 
     def _step_joint(self, speed: float, acceleration: float) -> None:

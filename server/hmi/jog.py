@@ -65,6 +65,9 @@ RENEW_S = 0.05
 STEP_SIZES = ("0.1", "0.5", "1", "5", "10", "50")
 """Incremental jog steps [mm or deg]."""
 FRAMES = ("ACS", "MCS", "PCS")
+MODE_LIMITS = {"t1": "T1: every point of the robot at or under 250 mm/s",
+               "auto": "AUTO: jogging needs T1 (Mode: T1 in the status bar)"}
+"""The line under the jog buttons, per operating mode."""
 
 
 class TimingLog:
@@ -495,8 +498,7 @@ class JogPanel(Panel):
                                           visible=False)
         self.speed = gui.add_slider("Jog speed [%]", 1, 100, 1, 20,
                                     hint="Fraction of each axis' jog velocity")
-        self.limit = gui.add_html('<div class="ag-limit">manual mode: TCP limited to 250 mm/s'
-                                  "</div>")
+        self.limit = gui.add_html(f'<div class="ag-limit">{MODE_LIMITS["auto"]}</div>')
         self.halt = gui.add_html(halt_html(None))
         self.readout = gui.add_html(readout_html(None, "ACS", None, ctx))
         self.buttons: list[tuple[viser.GuiButtonHandle, viser.GuiButtonHandle]] = []
@@ -594,10 +596,9 @@ class JogPanel(Panel):
         self.gizmo.update(state)
         self.ctx.set(self.gizmo_text, "content", esc(self.gizmo.message))
         if state is not None:
-            mode = str(state.get("mode", "manual"))
-            limit = "TCP limited to 250 mm/s" if mode == "manual" else "TCP at the CP limits"
-            self.ctx.set(self.limit, "content",
-                         f'<div class="ag-limit">{esc(mode)} mode: {limit}</div>')
+            mode = str(state.get("mode", "auto"))
+            self.ctx.set(self.limit, "content", f'<div class="ag-limit" data-mode="{esc(mode)}">'
+                         f'{esc(MODE_LIMITS.get(mode, mode))}</div>')
 
     def close(self) -> None:
         """Stop any jog of this browser now."""

@@ -51,8 +51,6 @@ from server.hmi.robot_model import (
     wxyz,
 )
 
-GRIPPER_LENGTH = 0.12
-"""Length of the drawn gripper along the platform z [m] (the recipes' tool is 120 mm)."""
 TRAIL_POINTS = 4000
 """Most TCP positions kept in the trail."""
 TRAIL_CHUNK = 200
@@ -215,6 +213,18 @@ def media_on(program_chamber: str | None, program_spray: Any,
     return on
 
 
+
+def gripper_length(p: RobotParams) -> float:
+    """Length of the drawn gripper along the platform z [m]: the mounted tool's z
+    (``robot.yaml`` ``tool``, the example recipes' gripper)."""
+    return float(p.tool[2])
+
+
+def part_offset(p: RobotParams) -> float:
+    """Where the carried part's node sits along the platform z [m]: 30 mm inside the
+    gripper's tip."""
+    return gripper_length(p) - 0.03
+
 class CellView:
     """Static line geometry, PCS frames and the chambers' live state (spray, rinse, air,
     dryer, ultrasonic; time inside)."""
@@ -336,10 +346,11 @@ class RobotView:
                   opacity) for i in range(3)]
         self.platform = _mesh(scene, f"{root}/platform", meshes.platform_plate(p),
                               col(meshes.ROBOT_COLOR), opacity)
-        _mesh(scene, f"{root}/platform/gripper", meshes.gripper(GRIPPER_LENGTH),
-              col(meshes.DARK), opacity)
+        if gripper_length(p) > 0.0:
+            _mesh(scene, f"{root}/platform/gripper", meshes.gripper(gripper_length(p)),
+                  col(meshes.DARK), opacity)
         self.part = _mesh(scene, f"{root}/platform/part", meshes.part(), col(PART_COLOR),
-                          opacity, position=(0.0, 0.0, GRIPPER_LENGTH - 0.03))
+                          opacity, position=(0.0, 0.0, part_offset(p)))
         """The part carried (shown while the line has it in the gripper, :mod:`part`)."""
         self.tcp = _static(scene, f"{root}/tcp", axes_parts(0.12, 0.006))
         self._b_local = np.array(base)
@@ -539,6 +550,48 @@ def state_arrays(state: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray | Non
     return theta, x
 
 
+HALT_COLOR = (224, 49, 49)
+"""Colour of the mark between a halted jog's nearest body point and obstacle point."""
+
+
+class HaltMark:
+    """The nearest pair of a jog the cell halted (the state's ``jog_pair_mm``): a red line
+    from the robot's body to the obstacle, a dot at each end; hidden otherwise."""
+
+    def __init__(self, scene: viser.SceneApi) -> None:
+        self._scene = scene
+        self.line: viser.LineSegmentsHandle | None = None
+        self.dots = [scene.add_icosphere(f"/halt/dot{i}", radius=0.012, color=HALT_COLOR,
+                                         subdivisions=1, cast_shadow=False,
+                                         receive_shadow=False, visible=False)
+                     for i in range(2)]
+        self.shown: list[list[float]] | None = None
+        """The pair drawn [mm], None when hidden."""
+
+    def update(self, pair: Any) -> None:
+        """Show ``pair`` (two points in mm) or hide the mark (None)."""
+        if pair == self.shown:
+            return
+        try:
+            ends = np.asarray(pair, dtype=float).reshape(2, 3) / 1e3 if pair else None
+        except (TypeError, ValueError):
+            ends = None
+        self.shown = pair if ends is not None else None
+        if ends is None:
+            for dot in self.dots:
+                dot.visible = False
+            if self.line is not None:
+                self.line.visible = False
+            return
+        for dot, end in zip(self.dots, ends, strict=True):
+            dot.position = tuple(end)
+            dot.visible = True
+        if self.line is not None:
+            self.line.remove()
+        self.line = self._scene.add_line_segments("/halt/line", ends[None], HALT_COLOR,
+                                                  thickness=4.0, thickness_units="screen")
+
+
 class SceneView:
     """The shared scene: cell, robot, paths, taught points; fed from state publications."""
 
@@ -560,6 +613,7 @@ class SceneView:
         self.paths = PathView(scene)
         self.points = PointsView(scene, p, cell)
         self.part = PartView(scene, cell, self.robot.part)
+        self.halt = HaltMark(scene)
         self.updates = 0
         """Number of state publications the scene was posed from."""
         self._pose: RobotPose | None = None
@@ -594,6 +648,7 @@ class SceneView:
             self.cells.update_program(float(t or 0.0), program.get("chamber"),
                                       program.get("spray", False), state.get("io"))
             self.part.update(state.get("line"))
+            self.halt.update(state.get("jog_pair_mm"))
         now = time.monotonic()
         if now - self._last_trail_flush > 0.25:
             self._last_trail_flush = now

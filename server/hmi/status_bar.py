@@ -17,6 +17,11 @@ STATE_COLORS = {
 }
 
 
+MODE_BUTTONS = ("T1", "AUTO")
+"""The mode selector's buttons (``MODE_BUTTONS_TO_API`` gives the API's names)."""
+MODE_BUTTONS_TO_API = {"T1": "t1", "AUTO": "auto"}
+
+
 PART_TEXT = {"none": "no part", "load": "part on the load station",
              "gripper": "part in the gripper", "unload": "part on the unload station"}
 
@@ -107,6 +112,11 @@ class StatusBar(Panel):
         self.estop.on_click(self._estop)
         self.power = gui.add_button_group("Drives", ("Enable", "Disable", "Stop", "Reset"))
         self.power.on_click(self._power)
+        self.mode = gui.add_button_group("Mode", MODE_BUTTONS,
+                                         hint="Operating mode: T1 jogs, moves and steps "
+                                         "recipes with every point of the robot under "
+                                         "250 mm/s; AUTO runs recipes and moves at speed")
+        self.mode.on_click(self._mode)
         self.override = gui.add_slider("Override [%]", 0, 100, 5, 100,
                                        hint="Speed override of the running motion, 0..100 %")
         self.override.on_update(self._override)
@@ -134,6 +144,17 @@ class StatusBar(Panel):
         calls = {"Enable": lambda c: c.enable(), "Disable": lambda c: c.disable(),
                  "Stop": lambda c: c.stop(), "Reset": lambda c: c.reset()}
         self.ctx.act(pick.lower(), "operator", calls[pick], lease=True)
+
+    def _mode(self, event: viser.GuiEvent) -> None:
+        if event.client_id != self.ctx.session.client_id:
+            return
+        try:
+            pick = choice(self.mode)
+        except Refused as exc:
+            self.ctx.notify("Refused", str(exc))
+            return
+        mode = MODE_BUTTONS_TO_API[pick]
+        self.ctx.act(f"mode {pick}", "operator", lambda c: c.set_mode(mode), lease=True)
 
     def _override(self, event: viser.GuiEvent) -> None:
         if event.client_id != self.ctx.session.client_id or self._override_from_state:

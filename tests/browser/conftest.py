@@ -224,6 +224,13 @@ def open_tab(page: Any, name: str, timeout: float = 45.0) -> None:
                 raise
 
 
+def set_mode_in_hmi(page: Any, label: str) -> None:
+    """Press the status bar's Mode button ``label`` (``T1`` or ``AUTO``) and wait until the
+    cell's state says that mode."""
+    click(page, label)
+    page.wait_for_selector(f'.ag-badge[data-key="mode"]:text-is("{label}")', timeout=20_000)
+
+
 def enable_in_hmi(page: Any, robot: Any) -> None:
     """Reset and enable with the HMI's buttons until the cell stands enabled (standby).
 

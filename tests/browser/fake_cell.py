@@ -46,6 +46,7 @@ class FakeCell:
         self.state = "disabled"
         self.estop = False
         self.override = 100.0
+        self.mode = "auto"  # reported and set; the fake jogs in either mode
         self.holder: str | None = None
         self.token: str | None = None
         self.jog: tuple[int, float] | None = None
@@ -80,7 +81,7 @@ class FakeCell:
             tcp = tcp_pose(x, DEFAULT_PARAMS)
             return {
                 "schema": "agebot.state/1", "t": time.time(), "robot_id": "agebot1",
-                "mode": "manual", "state": self.state, "joints": list(self.joints),
+                "mode": self.mode, "state": self.state, "joints": list(self.joints),
                 "joints_cmd": list(self.joints), "joint_velocities": list(self.velocity),
                 "X": [float(v) for v in x_to_display(x)], "X_cmd": None,
                 "tcp": {"position": [float(v) * 1000 for v in tcp[:3, 3]],
@@ -224,6 +225,9 @@ class FakeCell:
             if verb == "disable":
                 self.state = "disabled"
                 return {"ok": True}
+            if verb == "mode":
+                self.mode = p["mode"]
+                return {"ok": True, "mode": self.mode}
             if verb == "jog":
                 if self.state not in ("standby", "moving"):
                     raise FakeApiError(verb, f"jog refused in state {self.state}")
@@ -331,6 +335,9 @@ class FakeAgebot:
 
     def set_override(self, percent: float) -> dict[str, Any]:
         return self.call("override", value=percent)
+
+    def set_mode(self, mode: str) -> dict[str, Any]:
+        return self.call("mode", mode=mode)
 
     def jog_renew(self, axis: str, velocity: float, frame: str = "ACS",
                   pcs: str | None = None) -> dict[str, Any]:

@@ -14,6 +14,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from conftest import (
     HERE,
@@ -26,6 +27,7 @@ from conftest import (
     login_as_engineer,
     open_tab,
     running_hmi,
+    set_mode_in_hmi,
     wait_for,
 )
 from forged_client import ForgedClient
@@ -82,12 +84,14 @@ def _state(robot: Any) -> dict[str, Any]:
     return dict(robot.state())
 
 
-def _operate(page: Any, robot: Any) -> None:
-    """Log in as engineer, take control, acknowledge alarms, enable; wait for standby."""
+def _operate(page: Any, robot: Any, mode: str = "T1") -> None:
+    """Log in as engineer, take control, acknowledge alarms, enable; wait for standby; set
+    the operating ``mode`` (``T1`` to jog, ``AUTO`` to run a recipe)."""
     login_as_engineer(page)
     click(page, "Take control")
     page.wait_for_selector('.ag-status[data-holder]:not([data-holder=""])')
     _ready(page, robot)
+    set_mode_in_hmi(page, mode)
     open_tab(page, "Jog")
 
 
@@ -190,19 +194,27 @@ def test_page_loads_renders_the_cell_and_a_viewer_cannot_jog(url: str, hmi: HmiA
     assert max(abs(a - b) for a, b in zip(state["joints"], before, strict=True)) < 0.05
 
 
+LOW = (100.0, 0.0, 90.0, 0.0, 63.6387, 63.6387, 63.6387)
+"""139 mm under the drives' home [mm, deg]: the part at the gripper hangs below the walls'
+tops, 40 mm before the load station's entry wall."""
+
+
 def test_a_jog_towards_a_wall_halts_before_it_and_the_pendant_says_why(
         url: str, robot: Any, hmi: HmiApp, open_page: Any) -> None:
-    # the drives' home: the platform passes 41 mm over the load station's entry wall
-    assert abs(_state(robot)["joints"][0] - 100.0) < 0.5
+    _move_to(robot, LOW)
     page = open_page(url)
     _operate(page, robot)
     _start_jog(page, robot, hmi, "d1 +")
     halt = page.locator('.ag-jog-halt[data-halted="true"]')
     halt.wait_for(timeout=20000)
-    assert halt.inner_text() == "jog halted 10 mm before load entry wall: platform"
+    assert halt.inner_text() == "jog halted 10 mm before load entry wall: part"
+    # the 3D view marks the nearest pair: the part's surface and the wall, 10 mm apart
+    wait_for(lambda: hmi.scene.halt.shown is not None, what="the halt's mark in 3D")
+    body, wall = (np.array(p) for p in hmi.scene.halt.shown)
+    assert 200.0 <= wall[2] <= 220.0 and 9.0 <= float(np.linalg.norm(wall - body)) <= 15.0
     _release(page, hmi)
     wait_for(lambda: _standing(robot), timeout=5.0, what="the robot to stand")
-    assert _state(robot)["joints"][0] < 150.0  # 48 mm from home, not on through the wall
+    assert _state(robot)["joints"][0] < 140.0  # 28 mm from LOW, not on through the wall
 
 
 def test_hold_to_run_and_estop(url: str, robot: Any, hmi: HmiApp, open_page: Any) -> None:
@@ -280,20 +292,27 @@ HOME = (600.0, 0.0, 60.0, 30.0, 63.639, 63.639, 63.639)
 """hmi-short's home [mm, deg], clear of every wall."""
 
 
-def _home(robot: Any) -> None:
-    """PTP to :data:`HOME` through the API, then give control back.
+DRIVES_HOME = (100.0, 0.0, 80.0, 10.0, 63.6387, 63.6387, 63.6387)
+"""Where the drives start [mm, deg]: the part at the gripper clears every wall along the belt."""
 
-    The jog tests before leave d1 where their holds ended; in two fresh-clone runs the part then
-    overlapped the washing chamber's exit wall, and the check rightly refused the recipe's
-    first PTP ("collision ... at t = 0.000 s into the ptp").
-    """
+
+def _home(robot: Any) -> None:
+    """PTP to :data:`HOME` by the drives' home, then give control back: the jog tests before
+    leave the robot where their holds ended, a straight PTP from beside the load station's
+    entry wall would pass through it (and is refused)."""
+    _move_to(robot, DRIVES_HOME)
+    _move_to(robot, HOME)
+
+
+def _move_to(robot: Any, joints: tuple[float, ...]) -> None:
+    """PTP to ``joints`` [mm, deg] through the API, then give control back."""
     robot.acquire()
     try:
         if _state(robot)["state"] in ("estop", "error_stop"):
             robot.reset()
         if _state(robot)["state"] == "disabled":
             robot.enable()
-        robot.move_ptp(HOME, speed=0.5)
+        robot.move_ptp(joints, speed=0.5)
     finally:
         robot.release()
 
@@ -302,7 +321,7 @@ def _home(robot: Any) -> None:
 def test_a_good_recipe_runs_with_progress_shown(url: str, robot: Any, open_page: Any) -> None:
     _home(robot)
     page = open_page(url)
-    _operate(page, robot)
+    _operate(page, robot, mode="AUTO")
     open_tab(page, "Recipes")
     # a good one: check passed, previewed in 3D, run with the progress shown
     _upload(page, RECIPES / "hmi-short.yaml")

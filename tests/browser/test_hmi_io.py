@@ -16,19 +16,20 @@ from fake_cell import FakeApiError, FakeCell, fake_factory
 from agebot_core.frames import Cell, Place
 from agebot_core.kinematics import tcp_pose
 from agebot_core.params import DEFAULT_PARAMS
-from server.bus.config import load_cell_config
+from server.bus.config import load_cell_config, load_robot_config
 from server.bus.zenoh_session import free_port
 from server.hmi import meshes
 from server.hmi.io import NO_SIGNALS, IoPanel, Signal, direction_of, io_html, io_signals
 from server.hmi.link import CellLink
 from server.hmi.part import SET_DOWN, PartView, part_place, set_down_pose, station_of
 from server.hmi.robot_model import rotation_from_wxyz
-from server.hmi.scene import GRIPPER_LENGTH, MEDIA, SceneView, media_on
+from server.hmi.scene import MEDIA, SceneView, media_on, part_offset
 from server.hmi.session import Session
 from server.hmi.status_bar import line_html, status_html
 from server.hmi.ui import Ctx
 
 CELL = load_cell_config(None)
+ROBOT, _ = load_robot_config(None)
 CHAMBERS = [n for n, p in CELL.places.items() if p.kind == "chamber"]
 
 
@@ -280,7 +281,7 @@ def test_picking_up_or_putting_down_the_part_does_not_move_it() -> None:
         platform = np.eye(4)
         platform[:3, :3] = down
         platform[:3, 3] = top + np.array([0.0, -0.15, 0.0]) - 0.12 * down[:, 2]  # TCP 120 mm out
-        held = platform @ _translation(0.0, 0.0, GRIPPER_LENGTH - 0.03)  # the carried node
+        held = platform @ _translation(0.0, 0.0, part_offset(ROBOT))  # the carried node
         assert np.allclose(set_down_pose(station, height), held, atol=1e-9)
 
 
@@ -390,7 +391,7 @@ def test_the_status_bar_shows_cycles_and_parts_per_hour() -> None:
     first = line_html({"cycles": 0, "parts_per_hour": None, "part": "load"})
     assert 'data-pph="-"' in first and "part on the load station" in first
     assert "no line model" in line_html(None)
-    state = {"state": "standby", "mode": "manual", "control": {}, "program": {},
+    state = {"state": "standby", "mode": "t1", "control": {}, "program": {},
              "line": {"cycles": 2, "parts_per_hour": 30.0, "part": "none"}}
     assert 'class="ag-cycle" data-cycles="2"' in status_html(state, "", "viewer", "h")
 

@@ -15,7 +15,7 @@ from typing import Any
 
 import pytest
 from cellproc import Cell
-from conftest import choose, click, enable_in_hmi, field, open_tab, wait_for
+from conftest import choose, click, enable_in_hmi, field, open_tab, set_mode_in_hmi, wait_for
 
 EXAMPLE = "paint-strip"
 """The example the operator runs (the shortest of the three, 81 s; aborted on the way)."""
@@ -53,8 +53,11 @@ def test_a_new_operator_takes_control_jogs_and_runs_an_example(cell: Cell,
                                timeout=30_000)
         assert "operator" in page.locator(".ag-status").first.inner_text()
         enable_in_hmi(page, robot)
-        # jog d1 hold-to-run: it moves while held and stops on release
+        # jog d1 hold-to-run in T1: it moves while held and stops on release
         open_tab(page, "Jog")
+        page.get_by_text("AUTO: jogging needs T1").first.wait_for()  # the cell starts in AUTO
+        set_mode_in_hmi(page, "T1")
+        page.get_by_text("T1: every point of the robot at or under 250 mm/s").first.wait_for()
         start = _state(robot)["joints"][0]
         page.get_by_role("button", name="d1 +", exact=True).hover()
         page.mouse.down()
@@ -67,7 +70,8 @@ def test_a_new_operator_takes_control_jogs_and_runs_an_example(cell: Cell,
         wait_for(lambda: max(abs(v) for v in _state(robot)["joint_velocities"]) < 1e-3,
                  timeout=20.0, what="standstill after the release")
         assert _state(robot)["joints"][0] > start + 5.0
-        # the examples are in the store, checked; pick one and see its report
+        # the examples are in the store, checked; pick one and see its report; it runs in AUTO
+        set_mode_in_hmi(page, "AUTO")
         open_tab(page, "Recipes")
         wait_for(lambda: all(r["check"] is not None for r in robot.list_recipes())
                  and len(robot.list_recipes()) == 3, timeout=240.0,

@@ -39,6 +39,9 @@ def cell(tmp_path_factory: pytest.TempPathFactory):
     c = Cell(tmp_path_factory.mktemp("api"))
     try:
         robot = c.wait_ready(60.0)
+        robot.acquire()
+        robot.set_mode("t1")  # these tests jog; moves run slowed to 250 mm/s
+        robot.release()
         robot.close()
         yield c
     finally:

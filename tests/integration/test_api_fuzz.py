@@ -78,7 +78,7 @@ HUGE = "__HUGE__"
 """A marker replaced by the JSON number ``1e400`` (Python parses it as inf) in the bytes."""
 
 LEASE_VERBS = frozenset({
-    "enable", "disable", "reset", "override", "jog", "move", "drives/restart",
+    "enable", "disable", "reset", "override", "mode", "jog", "move", "drives/restart",
     "drives/inject_fault", "trace/record", "recipes/run", "recipes/pause", "recipes/resume",
     "recipes/abort", "recipes/step", "io/force", "io/release"})
 """Verbs that need the lease (docs/api.md): the fuzzer's token is put into most objects."""
@@ -89,7 +89,7 @@ FIELDS: dict[str, tuple[str, ...]] = {
     "control/acquire": ("holder", "client", "lease"), "control/release": ("lease",),
     "control/renew": ("lease",), "control/status": (),
     "enable": (), "disable": (), "reset": (),
-    "override": ("value",),
+    "override": ("value",), "mode": ("mode",),
     "jog": ("frame", "pcs", "axis", "velocity", "step", "wait", "stop"),
     "move": ("type", "frame", "pcs", "target", "via", "control_points", "degree", "weights",
              "knots", "speed", "blend", "wait", "timeout", "relative"),
@@ -130,6 +130,7 @@ ERROR_EXTRAS = {"recipes/upload": {"check"}, "recipes/check": {"check"},
                 "recipes/run": {"run"}}
 """Documented fields beside ``ok`` and ``error`` in a refusal (the check, the run)."""
 MESSAGE_PREFIXES = ("payload ", "unknown verb", "recipe refused:", "login refused",
+                    "recipes/run refused: the cell is in T1",
                     "control/", "jog refused", "move refused", "pause refused",
                     "abort refused", "resume refused", "recipes/step:", "trace/last:",
                     "drive ", "axis ", "motion ", "target elbow", "enable refused", "point ",
@@ -153,6 +154,7 @@ class Fuzzer:
         self.cell = cell
         self.robot = cell.operator(HOLDER, role="engineer")
         assert self.robot.state()["state"] == "standby"
+        self.robot.set_mode("t1")  # so that jogs get past the mode to their validation
         self.saved = self.robot.save_point(REF_POINT, frame="ACS", values=REF_VALUES)["point"]
         state = self.robot.state()
         self.standstill = list(state["joints_cmd"])
@@ -321,6 +323,7 @@ GOOD: dict[str, st.SearchStrategy[Any]] = {
     "signal": st.sampled_from(("part_present", "gripper", "spray.washing", "chamber_ready",
                                "laser", "", "GRIPPER")),
     "step_mode": st.booleans(),
+    "mode": st.sampled_from(("auto", "t1", "T1", "AUTO", "manual", "t2", "")),
     "fault": st.sampled_from((*FAULTS, "melt", "OVERCURRENT")),
     "name": names, "new_name": names, "holder": names, "client": names, "user": names,
     "password": st.text(max_size=40), "motion_id": st.text(max_size=12),
@@ -420,6 +423,7 @@ def _jog_acts(payload: dict[str, Any], standstill: np.ndarray) -> bool:
 ACTS: dict[str, Callable[[dict[str, Any], np.ndarray], bool]] = {
     "estop": lambda p, s: True, "enable": lambda p, s: True, "disable": lambda p, s: True,
     "reset": lambda p, s: True,
+    "mode": lambda p, s: p.get("mode") in ("auto", "t1"),
     "move": _move_plans, "jog": _jog_acts,
     "trace/record": lambda p, s: flag(p, "on", default=True) in (True, False),
     "io/force": lambda p, s: p.get("signal") in SIGNALS and isinstance(p.get("state"), bool),

@@ -10,18 +10,22 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from cellproc import Cell, wait_for
+from cellproc import Cell, trace_array, wait_for
 
-from agebot_core.checks.collision import CollisionModel
+from agebot_core.checks.collision import CollisionModel, robot_capsules
 from agebot_core.units import joints_from_display
 from server.bus.config import load_cell_config, load_robot_config
 from server.client import Agebot, AgebotApiError
 
 P, _ = load_robot_config()
 MODEL = CollisionModel.for_cell(load_cell_config(), P)
-WALL = "jog halted 10 mm before load entry wall: platform"
+WALL = "jog halted 10 mm before load entry wall: part"
 ABOVE_ENTRY_WALL = (210.0, 0.0, 80.0, 10.0, 63.6387, 63.6387, 63.6387)
-"""Joints [mm, deg] with the wrist over the load station's entry wall, 0.1 m above it."""
+"""Joints [mm, deg] with the wrist over the load station's entry wall, 239 mm above it (the
+part at the gripper 59 mm above it)."""
+LOW = (100.0, 0.0, 90.0, 0.0, 63.6387, 63.6387, 63.6387)
+"""Joints [mm, deg] 139 mm under home: the part at the gripper hangs below the walls' tops,
+40 mm before the load station's entry wall."""
 
 
 OVER_RINSING = """\
@@ -48,6 +52,7 @@ def cell(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cell]:
 @pytest.fixture(scope="module")
 def robot(cell: Cell) -> Iterator[Agebot]:
     with cell.operator("jogger") as r:
+        r.set_mode("t1")  # jogs are a T1 function
         yield r
 
 
@@ -62,8 +67,8 @@ def _standing(robot: Agebot) -> bool:
 
 
 def test_a_held_belt_jog_halts_before_the_wall_and_a_jog_back_moves(robot: Agebot) -> None:
-    start = robot.state()
-    assert start["joints"][0] == pytest.approx(100.0, abs=0.5)  # home: 41 mm over the wall
+    assert robot.state()["joints"][0] == pytest.approx(100.0, abs=0.5)  # home
+    robot.move_ptp(LOW, speed=0.5)
     with robot.jog("d1", 0.5):  # 190 mm/s for 1.5 s: far past the wall, were it not for it
         assert wait_for(lambda: robot.state()["jog_message"] == WALL, 3.0)
         time.sleep(1.0)  # still held against the wall
@@ -71,7 +76,7 @@ def test_a_held_belt_jog_halts_before_the_wall_and_a_jog_back_moves(robot: Agebo
     assert wait_for(lambda: _standing(robot), 3.0)
     state = robot.state()
     assert state["jog_message"] == WALL and held["jog_message"] == WALL
-    assert 120.0 < state["joints"][0] < 150.0
+    assert 110.0 < state["joints"][0] < 135.0
     assert _clearance(state) >= 0.0095  # the margin, less the drives' following error
     with robot.jog("d1", -0.5):
         assert wait_for(lambda: robot.state()["joints"][0] < state["joints"][0] - 20.0, 3.0)
@@ -96,12 +101,69 @@ def test_a_move_through_a_wall_is_refused_before_it_moves(robot: Agebot) -> None
     before = robot.state()
     target = list(before["X"])
     target[1] -= 300.0  # straight down through the load station's entry wall
-    with pytest.raises(AgebotApiError, match=r"move refused: collision: platform hits load "
+    with pytest.raises(AgebotApiError, match=r"move refused: collision: part hits load "
                        r"entry wall \(.*\), overlap .* mm at t = .* s into the move"):
         robot.move_lin(target, speed=200.0)
     after = robot.state()
     assert after["state"] == "standby"
     assert max(abs(a - b) for a, b in zip(after["joints"], before["joints"], strict=True)) < 0.05
+
+
+def _fastest_point(csv_text: str) -> float:
+    """The fastest any capsule end of the robot (links, wrist, gripper tip, part) moved between
+    two commanded 2 kHz samples of a trace [m/s]."""
+    _header, rows = trace_array(csv_text)
+    cmd = joints_from_display(rows[:, 1:8])
+    a, b = robot_capsules(cmd, P)
+    points = np.concatenate([a, b], axis=1)
+    step = np.linalg.norm(np.diff(points, axis=0), axis=-1).max(axis=1)
+    return float((step / np.diff(rows[:, 0])).max())
+
+
+def test_in_t1_no_point_of_the_robot_passes_250_mm_s_at_override_100(robot: Agebot) -> None:
+    robot.set_override(100.0)
+    robot.move_ptp(ABOVE_ENTRY_WALL, speed=0.5)
+    robot.call("trace/record", on=True)
+    try:
+        with robot.jog("th1", 1.0):  # 0.5 rad/s were it not for T1: the part at 0.85 m/s
+            time.sleep(1.0)
+        assert wait_for(lambda: _standing(robot), 3.0)
+        with robot.jog("z", 1.0, frame="MCS"):
+            time.sleep(0.6)
+        assert wait_for(lambda: _standing(robot), 3.0)
+        t0 = time.monotonic()
+        robot.move_ptp((1500.0, 0.0, 70.0, 20.0, 63.6387, 63.6387, 63.6387), speed=1.0)
+        slowed = time.monotonic() - t0
+    finally:
+        robot.call("trace/record", on=False)
+    assert slowed > 1.2 / 0.25  # 1.2 m along the belt at full speed takes about 1 s
+    assert _fastest_point(robot.trace_csv()) <= 0.25 * 1.01
+    assert robot.state()["alarms"] == []
+
+
+def test_auto_refuses_jogs_t1_refuses_whole_runs_and_the_mode_holds_while_moving(
+        robot: Agebot) -> None:
+    robot.set_mode("auto")
+    try:
+        with pytest.raises(AgebotApiError, match=r"jog refused: the cell is in AUTO, and "
+                           r"jogging is a T1 function \(switch the mode to T1 first\)"):
+            robot.jog_renew("d1", 0.5)
+        with pytest.raises(AgebotApiError, match=r"jog refused: the cell is in AUTO"):
+            robot.jog_step("d1", 5.0)
+        moving = robot.move_ptp((600.0, *ABOVE_ENTRY_WALL[1:]),
+                                speed=0.2, wait=False)
+        with pytest.raises(AgebotApiError, match=r"mode refused: .* is running"):
+            robot.set_mode("t1")
+        robot.wait_motion(moving["motion_id"])
+        assert robot.state()["mode"] == "auto"
+    finally:
+        robot.set_mode("t1")
+    with pytest.raises(AgebotApiError, match=r"recipes/run refused: the cell is in T1: a "
+                       r"recipe runs in AUTO, or step by step in T1"):
+        robot.run_recipe("anything")
+    with pytest.raises(AgebotApiError, match=r"mode = 'T2' must be one of auto, t1"):
+        robot.set_mode("T2")
+    assert robot.state()["mode"] == "t1"
 
 
 def test_a_recipe_whose_first_motion_from_here_collides_is_refused_before_it_moves(
@@ -110,6 +172,7 @@ def test_a_recipe_whose_first_motion_from_here_collides_is_refused_before_it_mov
     robot.move_ptp(ABOVE_ENTRY_WALL, speed=0.5)
     robot.release()
     with cell.operator("commissioner", role="engineer") as eng:
+        eng.set_mode("auto")  # recipes run in AUTO
         report = eng.upload_recipe(OVER_RINSING)["check"]
         assert report["ok"], report  # checked from over the load station: clear
         eng.move_ptp([-1300.0, 1300.0, 1700.0, 90.0, 0.0, 0.0, 0.0], frame="MCS")

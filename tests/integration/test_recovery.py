@@ -27,6 +27,7 @@ def test_kill_9_of_serve_keeps_the_data_and_leaves_no_stale_process(tmp_path: Pa
         robot = first.engineer()
         robot.acquire()
         robot.enable()
+        robot.set_mode("t1")  # jogging is a T1 function
         robot.jog_step("d1", 20.0)
         saved = robot.save_point("kept_after_crash", frame="ACS")["point"]
         robot.close()

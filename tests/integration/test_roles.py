@@ -26,7 +26,7 @@ ROLE_OF_VERB = {
                "auth/whoami", "auth/verbs", "recipes/list", "recipes/get", "recipes/runs",
                "recipes/preview", "recipes/trace", "io/list"),
     "operator": ("control/acquire", "control/renew", "enable", "disable", "reset", "override",
-                 "jog", "move", "trace/record", "drives/restart", "recipes/check",
+                 "mode", "jog", "move", "trace/record", "drives/restart", "recipes/check",
                  "recipes/run", "recipes/pause", "recipes/resume", "recipes/abort",
                  "recipes/step"),
     "engineer": ("points/save", "points/delete", "points/rename", "drives/inject_fault",
@@ -34,7 +34,7 @@ ROLE_OF_VERB = {
     "admin": ("users/list", "users/add", "users/update", "users/remove"),
 }
 """The least role of each verb, as docs/api.md and docs/security.md give it."""
-LEASE_VERBS = {"enable", "disable", "reset", "override", "jog", "move", "trace/record",
+LEASE_VERBS = {"enable", "disable", "reset", "override", "mode", "jog", "move", "trace/record",
                "drives/restart", "drives/inject_fault", "io/force", "io/release", "recipes/run",
                "recipes/pause", "recipes/resume", "recipes/abort", "recipes/step"}
 
@@ -55,7 +55,9 @@ def test_a_fresh_local_cell_is_a_pendant_with_the_operator_role(cell: Cell) -> N
                                   "local_pendant": True}
         robot.acquire()
         robot.enable()
+        robot.set_mode("t1")  # jogging is a T1 function
         robot.jog_step("d1", 5.0, wait=True)
+        robot.set_mode("auto")
         with pytest.raises(AgebotApiError, match=r"points/save refused: needs the engineer "
                            r"role, this client has operator \(not logged in\)"):
             robot.save_point("p1", frame="ACS")
