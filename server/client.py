@@ -132,10 +132,13 @@ class Agebot:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def call(self, verb: str, **payload: Any) -> dict[str, Any]:
+    def call(self, verb: str, *, reply_within: float = 0.0, **payload: Any) -> dict[str, Any]:
         """Query ``agebot/<id>/api/<verb>`` with a JSON payload; return the reply's fields.
 
         The held lease, the login's token and this client's name are added to the payload.
+        The reply is waited for ``timeout`` seconds, plus the payload's own ``timeout`` (a
+        verb that waits for it) or ``reply_within`` (a verb that replies when its motion
+        ends).
 
         Raises:
             AgebotApiError: on ``ok: false``, no reply within ``timeout``, or a bad reply.
@@ -150,7 +153,8 @@ class Agebot:
         # instead of being held for the query's final message (api_rtt p50 -0.07..0.09 ms)
         replies = self.session.get(keys.api_key(self.robot_id, verb), payload=data,
                                    consolidation=zenoh.ConsolidationMode.NONE,
-                                   timeout=self.timeout + float(payload.get("timeout", 0.0)))
+                                   timeout=self.timeout + float(payload.get("timeout", 0.0))
+                                   + reply_within)
         for reply in replies:
             if reply.ok is None:
                 err = reply.err
@@ -405,9 +409,10 @@ class Agebot:
         """Abort the running program (controlled stop)."""
         return self.call("recipes/abort")
 
-    def step(self) -> dict[str, Any]:
-        """In step mode, run the next step."""
-        return self.call("recipes/step")
+    def step(self, timeout: float = 60.0) -> dict[str, Any]:
+        """In step mode, run the next step; the reply comes when it ends (waited for up to
+        ``timeout`` seconds: a T1 step is slow)."""
+        return self.call("recipes/step", reply_within=timeout)
 
     # -- kinematics and commissioning -----------------------------------------------------
     def forward(self, joints: Sequence[float]) -> dict[str, Any]:

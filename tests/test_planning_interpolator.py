@@ -176,15 +176,10 @@ def test_cp_path_limits_geometry_and_exact_end(case: tuple[object, object]) -> N
     assert np.all(vel[-1] == 0.0) and np.all(acc[-1] == 0.0)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "known defect: the brake envelope B(s) (_feed_cycle.brake_curves) is too high where the "
-    "end's brake curve rises above U: the curve ends there and leaves the nodes before it to "
-    "that node's own curve, which starts from its U, not from its safe speed; this NURBS at "
-    "1 m/s reaches its end at 0.36 m/s (B = 0.99 m/s 130 mm before the end, where a stop "
-    "needs <= 0.85). Starting those curves from the safe speed instead slows cp_duration "
-    "from 1.10 to 1.41 of the jerk optimum: the fix needs a sharper entry than the coasting "
-    "fill."))
 def test_a_fast_nurbs_comes_to_rest_at_its_end_within_the_limits() -> None:
+    """Its end's brake curve rises above U 130 mm before the end, where no entry into it is
+    valid: the nodes before must still be able to stop by the end (with B at U there, 0.99 m/s,
+    the feed reaches the end at 0.36 m/s)."""
     seg = Nurbs(((-1.2, 1.1, 2.5), (-0.95, 0.85, 2.5), (-1.2, 0.6, 2.75)),
                 orientation=(math.pi / 2, 0.0, 0.0, 0.0), speed=1.0)
     ip = _start()

@@ -563,6 +563,32 @@ def forward_time(brake: np.ndarray, speeds: np.ndarray, two_a_ds: np.ndarray,
     return total
 
 
+@_compiled
+def _rests_before_end(speeds: np.ndarray, top: int, acc: np.ndarray, jerk: np.ndarray,
+                      ds: float, x: int, v: float) -> bool:
+    """True if a brake from node ``x`` at ``v`` [m/s] and zero acceleration, with the limits of
+    each cell it passes and of its speed's level there (the lower of the cell's two nodes),
+    comes to rest before the last node. Each cell is passed at the deceleration it has at its
+    start: the brake modelled is slower than the real one."""
+    n1 = acc.shape[1]
+    a = 0.0
+    y = x
+    while y < n1 - 1:
+        if v <= 1e-6:
+            return True
+        lv = _level_of(speeds, v, top)
+        jc = jerk[lv, y] if jerk[lv, y] < jerk[lv, y + 1] else jerk[lv, y + 1]
+        ac = acc[lv, y] if acc[lv, y] < acc[lv, y + 1] else acc[lv, y + 1]
+        v2 = v * v + 2.0 * a * ds
+        v_new = math.sqrt(v2) if v2 > 0.0 else 0.0
+        a = a - jc * ds / v
+        if a < -ac:
+            a = -ac
+        v = v_new
+        y += 1
+    return v <= 1e-6
+
+
 @_compiled_nogil
 def brake_curves(u: np.ndarray, speeds: np.ndarray, acc: np.ndarray, jerk: np.ndarray,
                  acc_f, acc_c, acc_s, jerk_f, jerk_c, jerk_s, ds: float, v_end: float,
@@ -595,8 +621,11 @@ def brake_curves(u: np.ndarray, speeds: np.ndarray, acc: np.ndarray, jerk: np.nd
         m = u[i] if u[i] > m else m
         u_before[i] = m
         out[i] = u[i]
+    lowered = np.zeros(n1, dtype=np.bool_)  # a node the end's curve left, lowered below U
     for c in range(n1 - 1, 0, -1):
-        w = u[c]
+        # a node lowered below its U by the end's own check starts its curve from there, so
+        # that the nodes before it can brake down to it
+        w = out[c] if lowered[c] else u[c]
         if c == n1 - 1 and v_end < w:
             w = v_end
         if w < out[c]:
@@ -644,7 +673,18 @@ def brake_curves(u: np.ndarray, speeds: np.ndarray, acc: np.ndarray, jerk: np.nd
             v_entry = ve
         # the nodes between the last valid entry and where the curve ended (down to node y):
         # they coast to that entry
-        _fill(out, end_brake, c == n1 - 1, v_entry, xp, (y - 0.5) * ds, ds)
+        xp = _fill(out, end_brake, c == n1 - 1, v_entry, xp, (y - 0.5) * ds, ds)
+        if c == n1 - 1:
+            # before that no entry of the end's curve was valid (each started above U), so
+            # no curve says these nodes can stop by the end: one whose brake to rest does not
+            # end before the end gets the closed-form brake to the end, down to where that
+            # rises above every U before it
+            while xp >= 0 and end_brake[xp] < u_before[xp]:
+                if end_brake[xp] < out[xp] and not _rests_before_end(
+                        speeds, top, acc, jerk, ds, xp, out[xp]):
+                    out[xp] = end_brake[xp]
+                    lowered[xp] = True
+                xp -= 1
 
 
 def warm_up() -> None:

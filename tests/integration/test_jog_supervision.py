@@ -191,3 +191,13 @@ def test_a_recipe_whose_first_motion_from_here_collides_is_refused_before_it_mov
         # from over the washing chamber the same run goes
         eng.move_lin([-1300.0, 1300.0, 1700.0, 90.0, 0.0, 0.0, 0.0], speed=200.0)
         assert eng.run_recipe("over-rinsing", wait=True, timeout=60.0)["outcome"] == "completed"
+        # in T1 it runs step by step, each step slowed to 250 mm/s at every point
+        eng.move_lin([-1300.0, 1300.0, 1700.0, 90.0, 0.0, 0.0, 0.0], speed=200.0)
+        eng.set_mode("t1")
+        assert eng.run_recipe("over-rinsing", step_mode=True)["step_mode"] is True
+        t0 = time.monotonic()
+        step = eng.step()
+        assert step["outcome"] == "done" and step["finished"], step
+        assert time.monotonic() - t0 > 1.2 / 0.25  # 1.2 m along the belt at 250 mm/s
+        assert eng.recipe_runs()[0]["outcome"] == "completed"
+        assert eng.state()["alarms"] == []
