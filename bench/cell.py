@@ -14,9 +14,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from cellproc import CLEAR_POSE, Cell
 
 TARGETS = ([600.0, -10.0, 65.0, 25.0, 63.6387, 63.6387, 63.6387],
-           [2500.0, 20.0, 60.0, 30.0, 63.6387, 63.6387, 63.6387])
-"""PTP targets [mm, deg] high over the chambers: the moves from home to the first and between
-them clear every wall."""
+           [2500.0, 10.0, 55.0, 35.0, 63.6387, 63.6387, 63.6387])
+"""PTP targets [mm, deg] high over the chambers: the moves from the clear pose to the first and
+between them keep the gripper and its part clear of every wall."""
 
 
 def _rt_loop(seconds: float = 10.0) -> list[dict]:
@@ -44,9 +44,9 @@ def _rt_loop(seconds: float = 10.0) -> list[dict]:
             with robot.jog("d1", 0.5):
                 time.sleep(0.4)
             sub.close()
-            robot.set_mode("auto")  # the moves below at their programmed speed
             latency_ms = (first[0] - t_press) * 1e3 if first else None
             time.sleep(0.6)
+            robot.set_mode("auto")  # the moves below at their programmed speed
             s0 = robot.state()
             misses0 = s0["deadline_misses"]
             samples0 = s0["loop"]["samples"]

@@ -182,8 +182,7 @@ def running_cell(data_dir: Path, ready_timeout: float = 60.0) -> Iterator[Cell]:
 
 CLEAR_POSE = (600.0, 0.0, 60.0, 30.0, 63.639, 63.639, 63.639)
 """Joints [mm, deg] with the wrist 0.4 m over the chambers: a d1 jog runs the whole belt clear
-of every wall (from home the platform passes 41 mm over the load station's entry wall, and a
-jog along the belt halts 10 mm before it)."""
+of every wall, the gripper and its part too."""
 SETTLE_S = 2.0
 """Controller time [s] a test cell runs before its tests start: in its first second nine
 processes still warm up on two cores (a jog at 0.7 s saw a 90 ms stall in a fresh clone)."""
