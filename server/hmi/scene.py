@@ -561,7 +561,7 @@ class HaltMark:
     def __init__(self, scene: viser.SceneApi) -> None:
         self._scene = scene
         self.line: viser.LineSegmentsHandle | None = None
-        self.dots = [scene.add_icosphere(f"/halt/dot{i}", radius=0.012, color=HALT_COLOR,
+        self.dots = [scene.add_icosphere(f"/halt/dot{i}", radius=0.025, color=HALT_COLOR,
                                          subdivisions=1, cast_shadow=False,
                                          receive_shadow=False, visible=False)
                      for i in range(2)]
@@ -589,7 +589,7 @@ class HaltMark:
         if self.line is not None:
             self.line.remove()
         self.line = self._scene.add_line_segments("/halt/line", ends[None], HALT_COLOR,
-                                                  thickness=4.0, thickness_units="screen")
+                                                  thickness=6.0, thickness_units="screen")
 
 
 class SceneView:
