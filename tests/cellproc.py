@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from agebot_core.checks.collision import robot_capsules
+from agebot_core.params import RobotParams
 from server.bus.zenoh_session import free_port
 from server.client import Agebot, AgebotApiError
 
@@ -219,3 +221,12 @@ def trace_array(csv_text: str) -> tuple[list[str], np.ndarray]:
     """The header and the rows of a trace CSV (``trace/csv`` or a run's trace file)."""
     header = csv_text.splitlines()[0].split(",")
     return header, np.loadtxt(io.StringIO(csv_text), delimiter=",", skiprows=1)
+
+
+def fastest_point(positions: np.ndarray, t: np.ndarray, params: RobotParams) -> float:
+    """The fastest any capsule end of the robot (links, wrist, gripper tip, part) moved between
+    neighbouring poses ``positions`` (n, 7) [m, rad] taken at times ``t`` (n,) [s] [m/s]."""
+    a, b = robot_capsules(positions, params)
+    ends = np.concatenate([a, b], axis=1)
+    step = np.linalg.norm(np.diff(ends, axis=0), axis=-1).max(axis=1)
+    return float((step / np.diff(t)).max())

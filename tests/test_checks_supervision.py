@@ -7,10 +7,11 @@ import re
 
 import numpy as np
 import pytest
+from cellproc import fastest_point
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from agebot_core.checks.collision import CollisionModel, robot_capsules
+from agebot_core.checks.collision import CollisionModel
 from agebot_core.checks.supervision import (
     JOG_MARGIN,
     SAMPLE_TRAVEL,
@@ -235,10 +236,8 @@ def test_a_runs_approach_is_its_first_motion_with_an_exact_stop() -> None:
 
 
 def _fastest_point(positions: np.ndarray, dt: float) -> float:
-    """The fastest any capsule end moved between neighbouring poses ``positions`` [m/s]."""
-    a, b = robot_capsules(positions, P)
-    ends = np.concatenate([a, b], axis=1)
-    return float(np.linalg.norm(np.diff(ends, axis=0), axis=-1).max() / dt)
+    """The fastest any capsule end moved between poses ``positions`` ``dt`` apart [m/s]."""
+    return fastest_point(positions, dt * np.arange(len(positions)), P)
 
 
 @settings(max_examples=20, deadline=None, derandomize=True,

@@ -133,25 +133,28 @@ class StatusBar(Panel):
             return
         self.ctx.act("E-STOP", "viewer", lambda c: c.estop())
 
-    def _power(self, event: viser.GuiEvent) -> None:
+    def _picked(self, event: viser.GuiEvent, group: Any) -> str | None:
+        """The button of ``group`` this browser pressed, or None (another browser's event, or
+        a forged value, which is refused with a notice)."""
         if event.client_id != self.ctx.session.client_id:
-            return
+            return None
         try:
-            pick = choice(self.power)
+            return choice(group)
         except Refused as exc:
             self.ctx.notify("Refused", str(exc))
+            return None
+
+    def _power(self, event: viser.GuiEvent) -> None:
+        pick = self._picked(event, self.power)
+        if pick is None:
             return
         calls = {"Enable": lambda c: c.enable(), "Disable": lambda c: c.disable(),
                  "Stop": lambda c: c.stop(), "Reset": lambda c: c.reset()}
         self.ctx.act(pick.lower(), "operator", calls[pick], lease=True)
 
     def _mode(self, event: viser.GuiEvent) -> None:
-        if event.client_id != self.ctx.session.client_id:
-            return
-        try:
-            pick = choice(self.mode)
-        except Refused as exc:
-            self.ctx.notify("Refused", str(exc))
+        pick = self._picked(event, self.mode)
+        if pick is None:
             return
         mode = MODE_BUTTONS_TO_API[pick]
         self.ctx.act(f"mode {pick}", "operator", lambda c: c.set_mode(mode), lease=True)

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from cellproc import Cell, trace_array, wait_for
+from cellproc import Cell, fastest_point, trace_array, wait_for
 
-from agebot_core.checks.collision import CollisionModel, robot_capsules
+from agebot_core.checks.collision import CollisionModel
 from agebot_core.units import joints_from_display
 from server.bus.config import load_cell_config, load_robot_config
 from server.client import Agebot, AgebotApiError
@@ -109,17 +109,6 @@ def test_a_move_through_a_wall_is_refused_before_it_moves(robot: Agebot) -> None
     assert max(abs(a - b) for a, b in zip(after["joints"], before["joints"], strict=True)) < 0.05
 
 
-def _fastest_point(csv_text: str) -> float:
-    """The fastest any capsule end of the robot (links, wrist, gripper tip, part) moved between
-    two commanded 2 kHz samples of a trace [m/s]."""
-    _header, rows = trace_array(csv_text)
-    cmd = joints_from_display(rows[:, 1:8])
-    a, b = robot_capsules(cmd, P)
-    points = np.concatenate([a, b], axis=1)
-    step = np.linalg.norm(np.diff(points, axis=0), axis=-1).max(axis=1)
-    return float((step / np.diff(rows[:, 0])).max())
-
-
 def test_in_t1_no_point_of_the_robot_passes_250_mm_s_at_override_100(robot: Agebot) -> None:
     robot.set_override(100.0)
     robot.move_ptp(ABOVE_ENTRY_WALL, speed=0.5)
@@ -137,7 +126,8 @@ def test_in_t1_no_point_of_the_robot_passes_250_mm_s_at_override_100(robot: Ageb
     finally:
         robot.call("trace/record", on=False)
     assert slowed > 1.2 / 0.25  # 1.2 m along the belt at full speed takes about 1 s
-    assert _fastest_point(robot.trace_csv()) <= 0.25 * 1.01
+    _header, rows = trace_array(robot.trace_csv())  # t, then the commanded joints
+    assert fastest_point(joints_from_display(rows[:, 1:8]), rows[:, 0], P) <= 0.25 * 1.01
     assert robot.state()["alarms"] == []
 
 
